@@ -1,7 +1,8 @@
 # syntax=docker/dockerfile:1
 # The edpc_ray image: `python -m edpc_ray.main` on a Ray cluster node (Ray cluster launcher, KubeRay) or alone.
-# The Python environment is built the way .ci/run builds it: a venv, `pip install torch==2.13.0`, then
-# `pip install -e ".[test]"`, so the image runs what CI tested (and can run the test suite itself).
+# The Python environment is built the way .ci/run builds it, through the committed lock (requirements.lock): a venv,
+# `pip install -c requirements.lock torch==2.13.0`, then `pip install -c requirements.lock -e ".[test]"`, so the image
+# runs the exact versions CI tested (its Ray is the rayVersion of cluster/*.yaml) and can run the test suite itself.
 #
 #   docker build -t edpc-ray:0.1.0 .
 #   docker run --rm edpc-ray:0.1.0                       # the smoke config, on a local Ray inside the container
@@ -53,11 +54,12 @@ WORKDIR /app
 # layer: the largest, and it changes least), then the project with its extras, as in .ci/run. TORCH_SPEC is split
 # into words on purpose (it may carry --index-url); its default pins the version.
 # hadolint ignore=SC2086,DL3013
+COPY --chown=1000:1000 requirements.lock /app/
 RUN python3 -m venv /opt/venv \
-    && pip install ${TORCH_SPEC}
+    && pip install -c requirements.lock ${TORCH_SPEC}
 
 COPY --chown=1000:1000 . /app
-RUN pip install -e ".[test]"
+RUN pip install -c requirements.lock -e ".[test]"
 
 # The smoke config's first step, without Ray: validates the config and trains one tiny step of one individual.
 HEALTHCHECK --interval=10m --timeout=3m --start-period=1m --retries=2 \

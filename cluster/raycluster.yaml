@@ -13,7 +13,7 @@ metadata:
   labels:
     app.kubernetes.io/name: edpc-ray
 spec:
-  rayVersion: "2.60.0"                           # the Ray version inside the image
+  rayVersion: "2.61.0"                           # the Ray version inside the image
   authOptions:
     mode: token
     secretName: edpc-ray-token

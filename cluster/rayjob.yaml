@@ -23,7 +23,7 @@ spec:
   shutdownAfterJobFinishes: true
   ttlSecondsAfterFinished: 600
   rayClusterSpec:
-    rayVersion: "2.60.0"                           # the Ray version inside the image
+    rayVersion: "2.61.0"                           # the Ray version inside the image
     authOptions:
       mode: token
       secretName: edpc-ray-token

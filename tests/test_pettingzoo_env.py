@@ -182,6 +182,19 @@ def test_bench_env_quick_runs(capsys: pytest.CaptureFixture[str]) -> None:
     rows = [line.split() for line in out.splitlines() if line.split()[:1] == ["2"]]
     assert [r[1] for r in rows] == ["1", "3"] and all(r[-1].endswith("x") for r in rows)
     assert bench_env.target_summary([bench_env.Row(12, 256, 2e6, 1e4)]).endswith("(target 200x: met)")
+    assert bench_env.simple_spread()[0] in bench_env.REFERENCE_NAMES
+
+
+def test_bench_env_without_reference_fails(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """No mpe2 simple_spread under any known name: the ratio is not judged and the benchmark exits 1."""
+    monkeypatch.setattr(bench_env, "REFERENCE_NAMES", ("simple_spread_v999",))
+    assert bench_cli.main(["env", "--quick", "--agents", "2", "--batch", "1"]) == 1
+    captured = capsys.readouterr()
+    assert "NOT AVAILABLE" in captured.out and "could not be measured" in captured.err
+    summary = bench_env.target_summary([bench_env.Row(12, 256, 2e6, None)])
+    assert summary.endswith("ratio target 200x NOT JUDGED (mpe2 reference not measured)")
 
 
 def test_bench_dispatcher_reports_missing_modules(

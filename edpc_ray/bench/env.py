@@ -2,17 +2,21 @@
 
 The core steps B games of N agents with random Box(0, 1) actions and reward noise on (sigma = 1), returning
 the structured observations every step (the trainer's path: ``check=False``, no autograd). The reference is
-mpe2's ``simple_spread_v3`` (continuous actions, random actions, N agents, N landmarks, 25-step episodes)
-through its PettingZoo parallel API, measured in the same run. Both include their resets. Each rate is the
-best of a few timed repeats (the least disturbed by other work on the machine).
+mpe2's ``simple_spread`` (``simple_spread_v4`` from mpe2 1.2, ``simple_spread_v3`` before; continuous actions,
+random actions, N agents, N landmarks, 25-step episodes) through its PettingZoo parallel API, measured in the same
+run. Both include their resets. Each rate is the best of a few timed repeats (the least disturbed by other work on
+the machine). A run whose reference cannot be measured says so and exits 1: a ratio target is never judged on
+half the data.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import platform
-from typing import NamedTuple
+import sys
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -53,13 +57,25 @@ def core_rate(n_agents: int, batch_size: int, seconds: float, repeats: int, nois
         return EPISODE_LENGTH * batch_size * n_agents * best_rate(episode, seconds, repeats)
 
 
+REFERENCE_NAMES = ("simple_spread_v4", "simple_spread_v3")  # mpe2 >= 1.2 renamed v3 to v4
+
+
+def simple_spread() -> tuple[str, Any] | None:
+    """(name, module) of mpe2's simple_spread under its current name, or None without mpe2 or without either."""
+    for name in REFERENCE_NAMES:
+        try:
+            return name, importlib.import_module(f"mpe2.{name}")
+        except ImportError:
+            continue
+    return None
+
+
 def mpe2_rate(n_agents: int, seconds: float, repeats: int) -> float | None:
-    """Agent-steps/s of mpe2 ``simple_spread_v3`` with random continuous actions; None without mpe2."""
-    try:
-        from mpe2 import simple_spread_v3
-    except ImportError:
+    """Agent-steps/s of mpe2 ``simple_spread`` with random continuous actions; None when it cannot be loaded."""
+    found = simple_spread()
+    if found is None:
         return None
-    env = simple_spread_v3.parallel_env(N=n_agents, max_cycles=EPISODE_LENGTH, continuous_actions=True)
+    env = found[1].parallel_env(N=n_agents, max_cycles=EPISODE_LENGTH, continuous_actions=True)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     actions = rng.random((EPISODE_LENGTH, n_agents, N_ACTIONS), dtype=np.float32)
@@ -104,9 +120,11 @@ def target_summary(rows: list[Row]) -> str | None:
     ratios = [r.ratio for r in hits if r.ratio is not None]
     text = f"targets at N={TARGET_AGENTS}, B>={TARGET_MIN_BATCH}: min {rate:,.0f} agent-steps/s (target "
     text += f"{TARGET_RATE:,}: {'met' if rate >= TARGET_RATE else 'MISSED'})"
-    if ratios:
+    if len(ratios) == len(hits):
         text += f", min ratio {min(ratios):,.0f}x (target {TARGET_RATIO:.0f}x: "
         text += f"{'met' if min(ratios) >= TARGET_RATIO else 'MISSED'})"
+    else:
+        text += f", ratio target {TARGET_RATIO:.0f}x NOT JUDGED (mpe2 reference not measured)"
     return text
 
 
@@ -129,11 +147,18 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         torch.set_num_threads(threads)
     machine = f"{os.cpu_count()} CPUs, {platform.processor() or platform.machine()}"
+    found = simple_spread()
+    reference = f"mpe2 {found[0]} (continuous)" if found else "mpe2 simple_spread: NOT AVAILABLE"
     print(f"edpc_ray bench env: torch {torch.__version__}, one thread ({machine}); core: noise sigma="
-          f"{args.noise_rate}, check=False, inference_mode; reference: mpe2 simple_spread_v3 (continuous); "
+          f"{args.noise_rate}, check=False, inference_mode; reference: {reference}; "
           f"best of {repeats} x >= {seconds} s")  # fmt: skip
     print(format_table(rows))
     summary = target_summary(rows)
     if summary:
         print(summary)
+    if any(r.reference_agent_steps_per_s is None for r in rows):
+        names = " or ".join(REFERENCE_NAMES)
+        print(f"error: the reference could not be measured (install mpe2 with {names}: "
+              "pip install -e '.[bench]'); no ratio is reported", file=sys.stderr)  # fmt: skip
+        return 1
     return 0
