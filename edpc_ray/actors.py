@@ -94,9 +94,7 @@ class IndividualActor:
 class EDPCController:
     """Runs Algorithm 1; decides, while the individual actors train."""
 
-    def __init__(
-        self, config: dict[str, Any], storage_uri: str, run_id: str | None, tracking_uri: str
-    ) -> None:
+    def __init__(self, config: dict[str, Any], storage_uri: str, run_id: str | None, tracking_uri: str) -> None:
         from edpc_ray.controller import Controller
 
         self.controller = Controller(config_from_dict(config), storage_uri, run_id, tracking_uri)

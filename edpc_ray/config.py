@@ -131,9 +131,7 @@ class EvolutionConfig:
 class CurriculumConfig:
     """The stages: game sizes and training episodes per stage (the paper: 3 -> 6 -> 12; 1e5, 5e4, 5e4)."""
 
-    enabled: bool = (
-        True  # False: train the last stage's N directly for the sum of all episodes (MADDPG baselines)
-    )
+    enabled: bool = True  # False: train the last stage's N directly for the sum of all episodes (MADDPG baselines)
     stage_agents: tuple[int, ...] = (3, 6, 12)
     stage_episodes: tuple[int, ...] = (100_000, 50_000, 50_000)
 
@@ -149,9 +147,7 @@ class CurriculumConfig:
             if n < 1 or e < 1:
                 _fail(f"curriculum stage {s}: agents and episodes must be >= 1, got {n} and {e}")
             if s and n != 2 * self.stage_agents[s - 1]:
-                _fail(
-                    f"curriculum.stage_agents must double each stage (P1' u P2'), got {list(self.stage_agents)}"
-                )
+                _fail(f"curriculum.stage_agents must double each stage (P1' u P2'), got {list(self.stage_agents)}")
 
     @property
     def stages(self) -> tuple[tuple[int, int], ...]:
@@ -181,10 +177,7 @@ class RunConfig:
         _choice("algorithm", self.algorithm, tuple(ALGORITHMS))
         if not re.fullmatch(r"[A-Za-z0-9_.\-]+", self.name):
             _fail(f"name must be letters, digits, '_', '-' or '.', got {self.name!r}")
-        if (
-            self.evolution.parent_selection == "top_n"
-            and self.evolution.top_n > self.evolution.population_size
-        ):
+        if self.evolution.parent_selection == "top_n" and self.evolution.top_n > self.evolution.population_size:
             _fail(
                 f"evolution.top_n ({self.evolution.top_n}) must be <= evolution.population_size "
                 f"({self.evolution.population_size})"
@@ -260,9 +253,7 @@ class _Loader(yaml.SafeLoader):
 
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
-    re.compile(
-        r"^[-+]?(?:\d[\d_]*)?(?:\.\d*)?[eE][-+]?\d+$|^[-+]?\d[\d_]*\.\d*$|^[-+]?\.\d+$|^[-+]?\.(?:inf|Inf)$"
-    ),
+    re.compile(r"^[-+]?(?:\d[\d_]*)?(?:\.\d*)?[eE][-+]?\d+$|^[-+]?\d[\d_]*\.\d*$|^[-+]?\.\d+$|^[-+]?\.(?:inf|Inf)$"),
     list("-+0123456789."),
 )
 
@@ -377,9 +368,7 @@ def _deep_copy(tree: Any) -> Any:
     return list(tree) if isinstance(tree, list) else tree
 
 
-def load_config(
-    path: str | Path | None = None, overrides: list[str] | dict[str, Any] | None = None
-) -> RunConfig:
+def load_config(path: str | Path | None = None, overrides: list[str] | dict[str, Any] | None = None) -> RunConfig:
     """Read a YAML file (or the defaults when None) and apply ``--set key=value`` overrides."""
     tree: dict[str, Any] = {}
     if path is not None:

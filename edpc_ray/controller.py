@@ -88,9 +88,7 @@ class Controller:
         c = self.config
         seeds = [derive_seed(c.seed, "individual", s, k) for k in range(len(self.actors))]
         if s == 0:
-            ray.get(
-                [a.start_stage.remote(0, n_agents, seed) for a, seed in zip(self.actors, seeds, strict=True)]
-            )
+            ray.get([a.start_stage.remote(0, n_agents, seed) for a, seed in zip(self.actors, seeds, strict=True)])
             self.record["lineage"].append(None)
         else:
             self._breed(s, seeds)

@@ -170,9 +170,7 @@ def reward_proportionate_parents(
     return parents, record
 
 
-def epc_top_n_parents(
-    fitnesses: np.ndarray, n_children: int, top_n: int = 2
-) -> tuple[np.ndarray, SelectionRecord]:
+def epc_top_n_parents(fitnesses: np.ndarray, n_children: int, top_n: int = 2) -> tuple[np.ndarray, SelectionRecord]:
     """EPC's crossover ([21]): the top-n individuals are the parents, children are their pairings.
 
     Our documented reading: rank individuals by fitness (descending, ties to the lower index), take the
@@ -231,9 +229,7 @@ def reward_guided_mutation(
     return sources, replacements
 
 
-def child_lineage(
-    parents: tuple[int, int], sources_a: np.ndarray, sources_b: np.ndarray
-) -> tuple[AgentOrigin, ...]:
+def child_lineage(parents: tuple[int, int], sources_a: np.ndarray, sources_b: np.ndarray) -> tuple[AgentOrigin, ...]:
     """Alg. 1 line 12, A^{s+1} = P1' ∪ P2': where each of the child's agents takes its weights from.
 
     Args:

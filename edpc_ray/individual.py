@@ -42,23 +42,17 @@ class TrainReport:
     mean_reward: float  # mean per-agent episode reward the agents received (noisy)
     mean_true_reward: float
     agent_true_rewards: tuple[float, ...]  # per agent, mean true episode reward
-    curve: tuple[tuple[int, float, float], ...] = field(
-        default=()
-    )  # (episodes so far, noisy, true) per round
+    curve: tuple[tuple[int, float, float], ...] = field(default=())  # (episodes so far, noisy, true) per round
 
 
 class Individual:
     """One agent set training in its own B games."""
 
-    def __init__(
-        self, game: GameConfig, learner: LearnerConfig, individual: IndividualConfig, seed: int
-    ) -> None:
+    def __init__(self, game: GameConfig, learner: LearnerConfig, individual: IndividualConfig, seed: int) -> None:
         self.game, self.learner_config, self.individual_config, self.seed = game, learner, individual, seed
         self.device = torch.device(individual.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise ValueError(
-                "individual.device is 'cuda' but torch sees no CUDA device; use individual.device=cpu"
-            )
+            raise ValueError("individual.device is 'cuda' but torch sees no CUDA device; use individual.device=cpu")
         self.envs = FoodCollection(game, individual.n_envs, seed=derive_seed(seed, "train_games"),
                                    device=self.device, check=False)  # fmt: skip
         with torch.random.fork_rng(devices=[]):  # weight init from the individual's own seed, not global state
@@ -165,9 +159,7 @@ class Individual:
         if seed is None:
             seed = derive_seed(self.seed, "validate", self._validations)
             self._validations += 1
-        games = FoodCollection(
-            self.game, min(episodes, EVAL_BATCH), seed=seed, device=self.device, check=False
-        )
+        games = FoodCollection(self.game, min(episodes, EVAL_BATCH), seed=seed, device=self.device, check=False)
         rng = torch_generator(derive_seed(seed, "policy"), self.device)
         total = torch.zeros(self.n_agents, dtype=torch.float64, device=self.device)
         done = 0
@@ -205,9 +197,7 @@ class Individual:
         self.load_agents(ckpt["agents"])
         for key, state in ckpt["optimizers"].items():
             self.learner.optimizers[key].load_state_dict(state)
-        (self.episodes_done, self.transitions, self.updates, self._pending, self._validations) = ckpt[
-            "counters"
-        ]
+        (self.episodes_done, self.transitions, self.updates, self._pending, self._validations) = ckpt["counters"]
         g = ckpt["generators"]
         self.learner.generator.set_state(g["learner"])
         self.replay.generator.set_state(g["replay"])

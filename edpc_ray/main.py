@@ -49,9 +49,7 @@ def check_resources(config: RunConfig) -> None:
         raise ConfigError("individual.device is cuda but the Ray cluster has no GPU")
 
 
-def run_training(
-    config: RunConfig, *, resume: str | None = None, run_dir: str | None = None
-) -> dict[str, Any]:
+def run_training(config: RunConfig, *, resume: str | None = None, run_dir: str | None = None) -> dict[str, Any]:
     """One run on the current Ray cluster (initialise Ray first). Returns the controller's summary."""
     import ray
 

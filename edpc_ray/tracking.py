@@ -172,9 +172,7 @@ class StageLogger:
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "best_agents.safetensors"
             tensors = {
-                f"agent{i}/{k}": np.ascontiguousarray(v)
-                for i, a in enumerate(best_agents)
-                for k, v in a.items()
+                f"agent{i}/{k}": np.ascontiguousarray(v) for i, a in enumerate(best_agents) for k, v in a.items()
             }
             save_file(tensors, str(path), metadata={"n_agents": str(len(best_agents))})
             self.client.log_artifact(self.run_id, str(path), "model")

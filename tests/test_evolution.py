@@ -33,9 +33,7 @@ def test_fitness_is_mean_of_agent_rewards() -> None:
     assert isinstance(fitness(np.array([1.0])), float)
 
 
-@pytest.mark.parametrize(
-    "bad", [np.array([]), np.array([[1.0, 2.0]]), np.array([1.0, np.nan]), np.array([np.inf])]
-)
+@pytest.mark.parametrize("bad", [np.array([]), np.array([[1.0, 2.0]]), np.array([1.0, np.nan]), np.array([np.inf])])
 def test_fitness_rejects_bad_input(bad: np.ndarray) -> None:
     with pytest.raises(ValueError, match="agent_rewards"):
         fitness(bad)
@@ -200,8 +198,12 @@ def test_child_lineage_order() -> None:
     lineage = child_lineage((2, 0), np.array([0, 0, 2]), np.array([1, 1, 2]))
     assert len(lineage) == 6
     assert lineage == (
-        AgentOrigin(2, 0), AgentOrigin(2, 0), AgentOrigin(2, 2),
-        AgentOrigin(0, 1), AgentOrigin(0, 1), AgentOrigin(0, 2),
+        AgentOrigin(2, 0),
+        AgentOrigin(2, 0),
+        AgentOrigin(2, 2),
+        AgentOrigin(0, 1),
+        AgentOrigin(0, 1),
+        AgentOrigin(0, 2),
     )
 
 
@@ -235,16 +237,25 @@ def test_breed_mutates_each_slot_freshly() -> None:
     agent_rewards = [np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0]), np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])]
     seen_different = False
     for seed in range(50):
-        lineage, _ = breed(fits, agent_rewards, method="top_n", top_n=1, mutate=True, mutation_prob=0.5,
-                           alpha=3.0, rng=np.random.default_rng(seed))
+        lineage, _ = breed(
+            fits,
+            agent_rewards,
+            method="top_n",
+            top_n=1,
+            mutate=True,
+            mutation_prob=0.5,
+            alpha=3.0,
+            rng=np.random.default_rng(seed),
+        )
         seen_different |= any(child[:6] != child[6:] for child in lineage)
     assert seen_different
 
 
 def test_breed_without_mutation_is_epc() -> None:
     fits, agent_rewards = _population(1)
-    lineage, record = breed(fits, agent_rewards, method="top_n", mutate=False, mutation_prob=0.25, alpha=3.0,
-                            rng=np.random.default_rng(0))
+    lineage, record = breed(
+        fits, agent_rewards, method="top_n", mutate=False, mutation_prob=0.25, alpha=3.0, rng=np.random.default_rng(0)
+    )
     best, second = np.argsort(-fits, kind="stable")[:2]
     assert record.selection.parents == ((best, best), (best, second), (second, second))
     for (pa, pb), child in zip(record.selection.parents, lineage, strict=True):

@@ -89,9 +89,10 @@ def test_resume_after_stopping_the_driver_between_stages(tmp_path):
     assert "resuming after stage 1/2" in text
     assert "stage 1/2 N=3" not in text  # stage 1 was not trained again
     assert "stage 2/2 finished" in text and "chosen agent set" in text
-    assert Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")[
-        "finished_stages"
-    ] == [0, 1]
+    assert Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")["finished_stages"] == [
+        0,
+        1,
+    ]
 
 
 def test_bad_config_fails_with_the_dotted_path_before_anything_starts(tmp_path):
@@ -102,4 +103,3 @@ def test_bad_config_fails_with_the_dotted_path_before_anything_starts(tmp_path):
     assert proc.returncode == 2
     assert "evolution.mutation_prob must be in [0.0, 1.0]" in proc.stderr
     assert not (tmp_path / "mlflow.db").exists() and "Started a local Ray" not in proc.stderr
-

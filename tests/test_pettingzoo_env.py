@@ -185,9 +185,7 @@ def test_bench_env_quick_runs(capsys: pytest.CaptureFixture[str]) -> None:
     assert bench_env.simple_spread()[0] in bench_env.REFERENCE_NAMES
 
 
-def test_bench_env_without_reference_fails(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_bench_env_without_reference_fails(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     """No mpe2 simple_spread under any known name: the ratio is not judged and the benchmark exits 1."""
     monkeypatch.setattr(bench_env, "REFERENCE_NAMES", ("simple_spread_v999",))
     assert bench_cli.main(["env", "--quick", "--agents", "2", "--batch", "1"]) == 1
