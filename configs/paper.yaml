@@ -10,7 +10,6 @@ curriculum:
   stage_agents: [3, 6, 12]
   stage_episodes: [100000, 50000, 50000]
 evolution:
-  population_size: 3
   top_n: 2
   mutation_prob: 0.25
   validation_episodes: 25

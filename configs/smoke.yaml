@@ -17,6 +17,5 @@ learner:
   update_every: 100
   replay_capacity: 20000
 evolution:
-  population_size: 3
   validation_episodes: 8
   test_episodes: 32

@@ -69,8 +69,16 @@ class IndividualActor:
         self.checkpoint()  # a crash from here on loses at most the next chunk
         return report
 
-    def validate(self, episodes: int, rewards: str, seed: int | None = None) -> np.ndarray:
-        return self.individual.validate(episodes, rewards=rewards, seed=seed)
+    def validate(self, episodes: int, rewards: str, seed: int | None = None, policy: str = "learned") -> np.ndarray:
+        return self.individual.validate(episodes, rewards=rewards, policy=policy, seed=seed)
+
+    def episode_rewards(
+        self, episodes: int, rewards: str, seed: int | None = None, policy: str = "learned"
+    ) -> np.ndarray:
+        return self.individual.episode_rewards(episodes, rewards=rewards, policy=policy, seed=seed)
+
+    def weights_finite(self) -> bool:
+        return self.individual.weights_finite()
 
     def agent_weights(self, k: int) -> NumpyAgent:
         return to_numpy(self.individual.agent_weights(k))

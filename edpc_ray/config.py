@@ -202,8 +202,9 @@ ALGORITHMS: dict[str, dict[str, Any]] = {
              "evolution.mutation": True, "curriculum.enabled": True},
     "epc": {"learner.variant": "a_maddpg", "evolution.parent_selection": "top_n",
             "evolution.mutation": False, "curriculum.enabled": True},
-    "maddpg": {"learner.variant": "maddpg", "curriculum.enabled": False},
-    "r_maddpg": {"learner.variant": "r_maddpg", "curriculum.enabled": False},
+    # The baselines train one system per seed (K = 1), as the paper does; set evolution.population_size for more.
+    "maddpg": {"learner.variant": "maddpg", "curriculum.enabled": False, "evolution.population_size": 1},
+    "r_maddpg": {"learner.variant": "r_maddpg", "curriculum.enabled": False, "evolution.population_size": 1},
     # Table II: RA-MADDPG with EPC's curriculum (no diversity), then + mutation; + both (= edpc).
     "ra_epc": {"learner.variant": "ra_maddpg", "evolution.parent_selection": "top_n",
                "evolution.mutation": False, "curriculum.enabled": True},

@@ -17,7 +17,7 @@ import numpy as np
 import ray
 
 from edpc_ray.config import RunConfig
-from edpc_ray.evolution import breed, fitness
+from edpc_ray.evolution import NonFiniteError, breed, choose_output, fitness
 from edpc_ray.seeding import derive_seed, numpy_rng
 from edpc_ray.storage import Storage
 from edpc_ray.tracking import StageLogger
@@ -31,6 +31,11 @@ def individual_cpus(config: RunConfig) -> float:
         return config.individual.num_cpus
     total = ray.cluster_resources().get("CPU", 1.0)
     return math.floor(min(1.0, total / config.evolution.population_size) * 100) / 100
+
+
+def _stderr(values: np.ndarray) -> float:
+    """Standard error of the mean of per-episode values (nan for fewer than two)."""
+    return float(np.std(values, ddof=1) / math.sqrt(values.size)) if values.size > 1 else float("nan")
 
 
 def _fmt_eta(seconds: float) -> str:
@@ -131,6 +136,13 @@ class Controller:
         rewards = ray.get(
             [a.validate.remote(ev.validation_episodes, ev.validation_rewards) for a in self.actors]
         )  # fmt: skip
+        diverged = [k for k, r in enumerate(rewards) if not np.all(np.isfinite(r))]
+        if diverged:  # never breed from NaN: eq. 16 and Alg. 2 are undefined there
+            raise NonFiniteError(
+                f"stage {s}: individuals {diverged} have non-finite validation rewards "
+                f"{[np.asarray(rewards[k]).tolist() for k in diverged]} (diverged training); the run stops here, "
+                f"its last finished stage ({s}) stays checkpointed"
+            )
         fits = np.array([fitness(r) for r in rewards])
         lineage, record = breed(
             fits, rewards, method=ev.parent_selection, mutate=ev.mutation, mutation_prob=ev.mutation_prob,
@@ -155,19 +167,46 @@ class Controller:
         ])  # fmt: skip
 
     def _final_test(self) -> dict[str, Any]:
-        """Algorithm 1 lines 17-19: T_o episodes in the noise-free game; the best set is the output."""
-        ev = self.config.evolution
-        seed = derive_seed(self.config.seed, "test")
-        rewards = ray.get([a.validate.remote(ev.test_episodes, "true", seed) for a in self.actors])
+        """Algorithm 1 lines 17-19, without selection bias: choose the set on validation episodes, then report
+        its test reward from T_o noise-free episodes on seeds that did not choose it.
+
+        Choosing: T_m episodes (``evolution.validation_rewards``, as the stage boundaries) on a seed of its own;
+        individuals with non-finite rewards or weights are excluded (all excluded: ``NonFiniteError``). Testing:
+        every individual, and the random and scripted references at the same N, on the same T_o test games.
+        """
+        ev, k = self.config.evolution, len(self.actors)
+        select_seed, seed = derive_seed(self.config.seed, "select"), derive_seed(self.config.seed, "test")
+        selection = ray.get(
+            [a.validate.remote(ev.validation_episodes, ev.validation_rewards, select_seed) for a in self.actors]
+        )
+        finite = ray.get([a.weights_finite.remote() for a in self.actors])
+        choice = choose_output(selection, finite)
+        episodes = ray.get([a.episode_rewards.remote(ev.test_episodes, "true", seed) for a in self.actors])
+        random, scripted = (
+            float(np.mean(r)) for r in ray.get(
+                [self.actors[0].validate.remote(ev.test_episodes, "true", seed, p) for p in ("random", "scripted")]
+            )
+        )  # fmt: skip
+        rewards = [e.mean(0) for e in episodes]  # (N,) per individual
         means = [float(np.mean(r)) for r in rewards]
-        best = int(np.argmax(means))
+        best = choice.best
+        if not np.isfinite(means[best]):
+            raise NonFiniteError(f"the chosen individual {best} has a non-finite test reward {means[best]}")
         best_agents = ray.get(self.actors[best].all_agent_weights.remote())
+        fraction = (means[best] - random) / (scripted - random) if scripted != random else float("nan")
         summary = {
             "test_rewards": means,
             "test_agent_rewards": [r.tolist() for r in rewards],
+            "test_stderr": _stderr(episodes[best].mean(1)),
+            "selection_rewards": [r.tolist() for r in selection],
+            "selection_fitness": list(choice.fitnesses),
+            "excluded": list(choice.excluded),
             "validation": self.record["validation"],
             "best_individual": best,
+            "best_of": k,
             "best_test_reward": means[best],
+            "reference": {"random": random, "scripted": scripted},
+            "fraction_of_scripted": fraction,
             "n_agents": self.stages[-1][0],
             "storage": self.storage.uri,
             "nodes": self.record.get("nodes", []),
@@ -177,6 +216,10 @@ class Controller:
         self.storage.save_json("summary.json", summary)
         if self.log:
             summary["weights_artifact"] = self.log.final(summary, best_agents)
-        self.say(f"test ({ev.test_episodes} noise-free episodes): " + "  ".join(
-            f"ind {k} {m:.2f}" for k, m in enumerate(means)) + f"  -> best ind {best}")  # fmt: skip
+        if choice.excluded:
+            self.say(f"excluded (non-finite rewards or weights): individuals {list(choice.excluded)}")
+        self.say(f"chosen on {ev.validation_episodes} {ev.validation_rewards} validation episodes: ind {best}; "
+                 f"test ({ev.test_episodes} noise-free episodes, other seeds): " + "  ".join(
+                     f"ind {i} {m:.2f}" for i, m in enumerate(means)) +
+                 f"; random {random:.2f}, scripted {scripted:.2f}")  # fmt: skip
         return summary

@@ -12,11 +12,21 @@ ORDER = ("maddpg", "r_maddpg", "epc", "ra_epc", "ra_epc_mutation", "edpc")  # Ta
 
 
 def robustness_table(runs: list[dict[str, Any]]) -> tuple[list[str], list[tuple[float, int]], dict]:
-    """(algorithms, (noise rate, N) rows, {(row, algorithm): (mean, std, n_seeds)}) of the test rewards."""
+    """(algorithms, (noise rate, N) rows, {(row, algorithm): (mean, std, n_seeds)}) of the test rewards.
+
+    An algorithm's label carries how many individuals each of its numbers is the best of (``edpc (best of 3)``),
+    so a best-of-3 is never read as one trained system (runs of one algorithm with different K stay apart).
+    """
     groups: dict[tuple[tuple[float, int], str], list[float]] = defaultdict(list)
     for r in runs:
-        groups[((r["noise_rate"], r["n_agents"]), r["algorithm"])].append(r["test_reward"])
-    algorithms = sorted({a for _, a in groups}, key=lambda a: (ORDER.index(a) if a in ORDER else len(ORDER), a))
+        label = f"{r['algorithm']} (best of {r.get('best_of', '?')})"
+        groups[((r["noise_rate"], r["n_agents"]), label)].append(r["test_reward"])
+
+    def order(name: str) -> tuple[int, str]:
+        a = name.split(" ")[0]
+        return (ORDER.index(a) if a in ORDER else len(ORDER), name)
+
+    algorithms = sorted({a for _, a in groups}, key=order)
     rows = sorted({row for row, _ in groups})
     cells = {key: (float(np.mean(v)), float(np.std(v)), len(v)) for key, v in groups.items()}
     return algorithms, rows, cells
@@ -26,7 +36,7 @@ def format_table(runs: list[dict[str, Any]]) -> str:
     algorithms, rows, cells = robustness_table(runs)
     if not rows:
         return "no finished runs"
-    head = f"{'noise rate':>10} {'agents':>6} " + " ".join(f"{a:>18}" for a in algorithms)
+    head = f"{'noise rate':>10} {'agents':>6} " + " ".join(f"{a:>22}" for a in algorithms)
     lines = [head, "-" * len(head)]
     for row in rows:
         out = []
@@ -35,9 +45,9 @@ def format_table(runs: list[dict[str, Any]]) -> str:
                 mean, std, n = cells[(row, a)]
                 out.append(f"{mean:9.3f} ±{std:6.3f} ({n})")
             else:
-                out.append(f"{'-':>18}")
-        lines.append(f"{row[0]:>10g} {row[1]:>6} " + " ".join(f"{c:>18}" for c in out))
-    lines.append("mean ± std of test/mean_reward (T_o noise-free episodes) over (seeds)")
+                out.append(f"{'-':>22}")
+        lines.append(f"{row[0]:>10g} {row[1]:>6} " + " ".join(f"{c:>22}" for c in out))
+    lines.append("mean ± std over (seeds) of test/mean_reward: T_o noise-free episodes of the set chosen on validation")
     return "\n".join(lines)
 
 

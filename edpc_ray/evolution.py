@@ -312,3 +312,51 @@ def breed(
         lineage=tuple(lineage),
     )
     return lineage, record
+
+
+class NonFiniteError(RuntimeError):
+    """Every individual's rewards or weights are non-finite (diverged): there is no output to choose."""
+
+
+@dataclass(frozen=True)
+class OutputChoice:
+    """Algorithm 1 line 19: which individual's set is the run's output, and which could not be chosen."""
+
+    best: int
+    fitnesses: tuple[float, ...]  # r_A on the choosing episodes; nan where excluded
+    excluded: tuple[int, ...]  # individuals with non-finite choosing rewards or non-finite weights
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"best": self.best, "fitnesses": list(self.fitnesses), "excluded": list(self.excluded)}
+
+
+def choose_output(agent_rewards_per_individual: list[np.ndarray], finite_weights: list[bool]) -> OutputChoice:
+    """The individual with the highest fitness among those whose rewards and weights are all finite.
+
+    A diverged individual (NaN/inf rewards or weights) is excluded, never chosen: ``np.argmax`` would pick the
+    first NaN. Ties go to the lowest index. The choosing episodes must not be the ones the output's reward is
+    reported on (the controller tests on other seeds), or the best-of-K number is biased upwards.
+
+    Args:
+        agent_rewards_per_individual: K arrays of shape (N,), per-agent mean reward on the choosing episodes.
+        finite_weights: K flags, whether each individual's weights are all finite.
+    Raises:
+        NonFiniteError: when every individual is excluded.
+    """
+    if len(agent_rewards_per_individual) != len(finite_weights) or not finite_weights:
+        raise ValueError("choose_output needs one reward array and one weight flag per individual (K >= 1)")
+    fits, excluded = [], []
+    for k, (rewards, ok) in enumerate(zip(agent_rewards_per_individual, finite_weights, strict=True)):
+        arr = np.asarray(rewards, dtype=np.float64)
+        if ok and arr.size and np.all(np.isfinite(arr)):
+            fits.append(float(arr.mean()))
+        else:
+            fits.append(float("nan"))
+            excluded.append(k)
+    if len(excluded) == len(fits):
+        raise NonFiniteError(
+            f"all {len(fits)} individuals have non-finite rewards or weights (diverged training: lower the "
+            "learning rates or check the config); no agent set is chosen"
+        )
+    best = int(np.nanargmax(fits))
+    return OutputChoice(best=best, fitnesses=tuple(fits), excluded=tuple(excluded))

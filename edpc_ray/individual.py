@@ -88,6 +88,10 @@ class Individual:
             raise IndexError(f"agent index {k} out of range for a set of {self.n_agents}")
         return self.learner.agent_state(k)
 
+    def weights_finite(self) -> bool:
+        """Whether every weight of every agent (networks and targets) is finite: False once training diverged."""
+        return all(bool(torch.isfinite(v).all()) for k in range(self.n_agents) for v in self.agent_weights(k).values())
+
     def load_agents(self, agents: list[AgentWeights]) -> None:
         self.learner.load_agent_states(agents)
 
@@ -150,6 +154,12 @@ class Individual:
         rewards: "noisy" (what agents receive; deployment's view) or "true". policy: learned | scripted | random.
         Each call draws new games from its own stream (or ``seed``), so training is not perturbed.
         """
+        return self.episode_rewards(episodes, rewards, policy, seed).mean(0)
+
+    def episode_rewards(
+        self, episodes: int, rewards: str = "noisy", policy: str = "learned", seed: int | None = None
+    ) -> np.ndarray:
+        """Each agent's reward in each of ``episodes`` fresh episodes, shape (episodes, N) (see ``validate``)."""
         if rewards not in ("noisy", "true"):
             raise ValueError(f"rewards must be 'noisy' or 'true', got {rewards!r}")
         if policy not in POLICIES:
@@ -161,7 +171,7 @@ class Individual:
             self._validations += 1
         games = FoodCollection(self.game, min(episodes, EVAL_BATCH), seed=seed, device=self.device, check=False)
         rng = torch_generator(derive_seed(seed, "policy"), self.device)
-        total = torch.zeros(self.n_agents, dtype=torch.float64, device=self.device)
+        out_rows: list[Tensor] = []
         done = 0
         while done < episodes:
             obs = games.reset()
@@ -177,9 +187,9 @@ class Individual:
                 ep += out.reward if rewards == "noisy" else out.true_reward
                 obs = out.obs
             take = min(games.batch_size, episodes - done)
-            total += ep[:take].sum(0)
+            out_rows.append(ep[:take])
             done += take
-        return (total / episodes).cpu().numpy()
+        return torch.cat(out_rows).cpu().numpy()
 
     def checkpoint(self) -> dict[str, Any]:
         """Agents, optimisers, counters and generator states (replay is not saved: it refills in a few rounds)."""

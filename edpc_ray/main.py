@@ -86,13 +86,21 @@ def run_training(config: RunConfig, *, resume: str | None = None, run_dir: str |
 
 
 def print_summary(summary: dict[str, Any]) -> None:
-    last_val = summary["validation"][-1] if summary["validation"] else None
-    print("\nindividual  last validation fitness  test reward (noise-free)")
+    """The run's result beside the random and scripted references measured on the same test games."""
+    ref, n = summary["reference"], summary["n_agents"]
+    print(f"\nindividual  chosen on: validation fitness  test reward (noise-free, N={n})")
     for k, test in enumerate(summary["test_rewards"]):
-        val = f"{sum(last_val[k]) / len(last_val[k]):10.2f}" if last_val else "         -"
+        fit = summary["selection_fitness"][k]
         mark = "  <- chosen" if k == summary["best_individual"] else ""
-        print(f"{k:>10}  {val:>23}  {test:24.2f}{mark}")
-    print(f"chosen agent set: individual {summary['best_individual']} ({summary['n_agents']} agents)")
+        note = "  (excluded: non-finite)" if k in summary["excluded"] else ""
+        print(f"{k:>10}  {fit:>23.2f}  {test:>30.2f}{mark}{note}")
+    print(f"{'random':>10}  {'':>23}  {ref['random']:>30.2f}")
+    print(f"{'scripted':>10}  {'':>23}  {ref['scripted']:>30.2f}")
+    print(
+        f"chosen agent set: individual {summary['best_individual']} of {summary['best_of']} ({n} agents): test "
+        f"{summary['best_test_reward']:.2f} ± {summary['test_stderr']:.2f} (s.e.) per agent and episode, "
+        f"{100 * summary['fraction_of_scripted']:.0f}% of the way from random to scripted"
+    )
     print(f"weights: {summary.get('weights_artifact', summary['run_dir'])}")
     print(f"MLflow run: {summary['run_id']} at {summary['tracking_uri']}")
     print(f"checkpoints: {summary['run_dir']}", flush=True)

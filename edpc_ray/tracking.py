@@ -164,10 +164,19 @@ class StageLogger:
         """Test metrics, the summary, the lineage and the best set's weights (safetensors)."""
         from safetensors.numpy import save_file
 
-        metrics = [("test/mean_reward", summary["best_test_reward"], 0)]
+        ref = summary["reference"]
+        metrics = [("test/mean_reward", summary["best_test_reward"], 0), ("test/stderr", summary["test_stderr"], 0),
+                   ("test/random_reward", ref["random"], 0), ("test/scripted_reward", ref["scripted"], 0),
+                   ("test/fraction_of_scripted", summary["fraction_of_scripted"], 0)]  # fmt: skip
         metrics += [(f"test/ind{k}/mean_reward", m, 0) for k, m in enumerate(summary["test_rewards"])]
+        metrics += [
+            (f"select/ind{k}/mean_reward", f, 0) for k, f in enumerate(summary["selection_fitness"]) if np.isfinite(f)
+        ]
         self._log(metrics)
         self.client.set_tag(self.run_id, "best_individual", str(summary["best_individual"]))
+        self.client.set_tag(self.run_id, "best_of", str(summary["best_of"]))
+        if summary["excluded"]:
+            self.client.set_tag(self.run_id, "excluded_individuals", ",".join(map(str, summary["excluded"])))
         self._json(summary, "summary.json", "")
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "best_agents.safetensors"
@@ -194,6 +203,7 @@ def finished_runs(tracking_uri: str, experiment: str) -> list[dict[str, Any]]:
             "n_agents": int(r.data.tags.get("n_agents_final", "0")),
             "seed": r.data.tags.get("seed", "?"),
             "test_reward": r.data.metrics.get("test/mean_reward", float("nan")),
+            "best_of": int(r.data.tags.get("best_of", r.data.params.get("evolution.population_size", "0"))),
         }
         for r in runs
     ]

@@ -70,3 +70,16 @@ def test_flat_params_are_dotted_and_complete():
     assert flat["env.noise_rate"] == 0.0 and flat["curriculum.stage_agents"] == [3, 6, 12]
     assert all("." in k for k in flat if k not in {"name", "algorithm", "seed", "tracking_uri", "storage_path",
                                                      "progress_every_s"})  # fmt: skip
+
+
+def test_baselines_train_one_system_per_seed_unless_asked():
+    """The paper trains one MADDPG / R-MADDPG per seed: their presets set K = 1; an explicit K wins."""
+    root = Path(__file__).resolve().parents[1] / "configs"
+    for algorithm in ("maddpg", "r_maddpg"):
+        assert load_config(None, [f"algorithm={algorithm}"]).evolution.population_size == 1
+        assert load_config(root / "paper.yaml", [f"algorithm={algorithm}"]).evolution.population_size == 1
+        asked = load_config(None, [f"algorithm={algorithm}", "evolution.population_size=3"])
+        assert asked.evolution.population_size == 3
+    assert load_config(root / "maddpg.yaml").evolution.population_size == 1
+    for algorithm in ("edpc", "epc", "ra_epc", "ra_epc_mutation"):
+        assert load_config(root / "paper.yaml", [f"algorithm={algorithm}"]).evolution.population_size == 3

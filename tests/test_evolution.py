@@ -276,3 +276,16 @@ def test_breed_bad_inputs() -> None:
         breed(fits, agent_rewards, method="proportionate", **{**common, "mutation_prob": 2.0})
     with pytest.raises(ValueError, match=r"evolution\.selection_form"):
         breed(fits, agent_rewards, method="proportionate", form="absolute", **common)
+
+
+def test_choose_output_never_picks_a_non_finite_individual() -> None:
+    from edpc_ray.evolution import NonFiniteError, choose_output
+
+    nan, inf = float("nan"), float("inf")
+    rewards = [np.array([nan, 1.0]), np.array([2.0, 3.0]), np.array([9.0, inf]), np.array([5.0, 5.0])]
+    choice = choose_output(rewards, [True, True, True, False])  # individual 3: finite rewards, NaN weights
+    assert choice.best == 1 and choice.excluded == (0, 2, 3)
+    assert np.argmax([r.mean() for r in rewards]) == 0  # what a plain argmax would have chosen
+    assert choose_output([np.array([1.0]), np.array([1.0])], [True, True]).best == 0  # ties: lowest index
+    with pytest.raises(NonFiniteError, match="all 2 individuals"):
+        choose_output([np.array([nan]), np.array([1.0])], [True, False])

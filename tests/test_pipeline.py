@@ -80,3 +80,34 @@ def test_same_seed_same_lineage_and_validation(ray_local, tmp_path):
     assert a["validation"] == b["validation"]
     assert a["test_rewards"] == b["test_rewards"]
     assert a["validation"] != c["validation"]
+
+
+def test_reported_test_reward_is_not_the_choosing_reward_and_has_references(ray_local, tmp_path):
+    config, summary = _run(tmp_path, "curriculum.stage_agents=[3]", "curriculum.stage_episodes=[32]")
+    assert summary["best_of"] == 3 and summary["n_agents"] == 3 and summary["excluded"] == []
+    fits = summary["selection_fitness"]
+    assert summary["best_individual"] == int(np.argmax(fits))  # chosen on the validation episodes ...
+    assert fits != summary["test_rewards"]  # ... and tested on other games
+    ref = summary["reference"]
+    assert ref["random"] < -5 and ref["scripted"] > 50  # N = 3, measured in this run on the test games
+    expected = (summary["best_test_reward"] - ref["random"]) / (ref["scripted"] - ref["random"])
+    assert summary["fraction_of_scripted"] == pytest.approx(expected)
+    assert 0 < summary["test_stderr"] < 5
+    run = MlflowClient(summary["tracking_uri"]).get_run(summary["run_id"])
+    assert run.data.tags["best_of"] == "3"
+    assert run.data.metrics["test/scripted_reward"] == pytest.approx(ref["scripted"])
+    assert run.data.metrics["test/fraction_of_scripted"] == pytest.approx(expected)
+
+
+def test_diverged_individuals_are_never_chosen_and_fail_the_run(ray_local, tmp_path):
+    from edpc_ray.evolution import NonFiniteError
+    from edpc_ray.main import run_training
+
+    lrs = [f"learner.lr_{net}=1e30" for net in ("actor", "critic", "nature")]  # every weight becomes NaN
+    config = smoke_config(tmp_path, "curriculum.stage_agents=[3]", "curriculum.stage_episodes=[64]", *lrs)
+    with pytest.raises(NonFiniteError, match="non-finite"):
+        run_training(config)
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    (run,) = client.search_runs([client.get_experiment_by_name(config.name).experiment_id])
+    assert run.info.status == "FAILED"
+    assert "test/mean_reward" not in run.data.metrics
