@@ -83,7 +83,7 @@ def test_same_seed_same_lineage_and_validation(ray_local, tmp_path):
 
 
 def test_reported_test_reward_is_not_the_choosing_reward_and_has_references(ray_local, tmp_path):
-    config, summary = _run(tmp_path, "curriculum.stage_agents=[3]", "curriculum.stage_episodes=[32]")
+    _, summary = _run(tmp_path, "curriculum.stage_agents=[3]", "curriculum.stage_episodes=[32]")
     assert summary["best_of"] == 3 and summary["n_agents"] == 3 and summary["excluded"] == []
     fits = summary["selection_fitness"]
     assert summary["best_individual"] == int(np.argmax(fits))  # chosen on the validation episodes ...
