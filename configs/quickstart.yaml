@@ -1,18 +1,24 @@
-# What `python -m edpc_ray.main train` runs with no --config: a real but short EDPC run (3 -> 6 agents,
-# a few minutes on a laptop) on local Ray with the embedded sqlite MLflow store.
+# What `python -m edpc_ray.main train` runs with no --config: a real but short EDPC run (K = 3, 3 -> 6 agents,
+# sigma = 3) on local Ray with the embedded sqlite MLflow store, sized to show learning in <= 8 min on 2 cores:
+# ~3,200 updates per individual at N = 3 (the learner's takeoff is at ~1,500), then the children of the best
+# sets start at N = 6 where their parents left off (population invariance) and train ~400 updates more.
+# Measured: see README, "Two commands".
 name: quickstart
 algorithm: edpc
 env:
   noise_rate: 3.0
 curriculum:
   stage_agents: [3, 6]
-  stage_episodes: [1600, 800]
+  stage_episodes: [12800, 1600]
 individual:
   n_envs: 32
 learner:
   hidden: 32
   batch_size: 256
   warmup_transitions: 2048
+  lr_actor: 3.0e-3
+  lr_critic: 1.0e-2
+  lr_nature: 1.0e-2
 evolution:
   validation_episodes: 25
   test_episodes: 500
