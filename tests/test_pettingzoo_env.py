@@ -1,16 +1,26 @@
-"""The PettingZoo view food_collection_v0: API tests, spaces, seeding, agreement with the batched core."""
+"""The PettingZoo view food_collection_v0: API tests, spaces, seeding, agreement with the batched core,
+pettingzoo's full test suite, the "human" render mode and SuperSuit's wrappers."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
-from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+    seed_test,
+    state_test,
+)
 
 from edpc_ray.bench import __main__ as bench_cli
 from edpc_ray.bench import env as bench_env
-from edpc_ray.envs import pettingzoo_env as food_collection_v0
+from edpc_ray.envs import food_collection_v0
 from edpc_ray.envs.food_collection import FoodCollection, GameConfig, GameState, flatten_obs, reward_terms
+from edpc_ray.envs.pettingzoo_env import FoodCollectionParallelEnv
 from edpc_ray.envs.render import FOOD_OCCUPIED
 
 
@@ -36,7 +46,92 @@ def test_parallel_seed(action_type: str) -> None:
     parallel_seed_test(lambda: food_collection_v0.parallel_env(noise_rate=3.0, action_type=action_type))
 
 
-def play(env: food_collection_v0.FoodCollectionParallelEnv, seed: int) -> list:
+def test_pettingzoo_test_suite(monkeypatch: pytest.MonkeyPatch) -> None:
+    """pettingzoo's own tests, as mpe2's envs pass them: AEC seeding, render (human first), state, max_cycles."""
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # "human" opens a pygame window that shows nothing
+    seed_test(lambda: food_collection_v0.env(noise_rate=1.0), num_cycles=60)
+    render_test(lambda render_mode=None: food_collection_v0.env(n_agents=2, render_mode=render_mode))
+    state_test(food_collection_v0.env(n_agents=4, noise_rate=1.0), food_collection_v0.parallel_env(n_agents=4))
+    max_cycles_test(food_collection_v0)
+    assert isinstance(food_collection_v0.raw_env().unwrapped, FoodCollectionParallelEnv)
+
+
+def test_module_is_the_public_entry_point() -> None:
+    import edpc_ray.envs.food_collection_v0 as module
+    from edpc_ray.envs import pettingzoo_env
+
+    assert module is food_collection_v0 and sorted(module.__all__) == ["env", "parallel_env", "raw_env"]
+    assert food_collection_v0.parallel_env is pettingzoo_env.parallel_env  # one implementation
+
+
+def test_state_is_the_global_state() -> None:
+    env = food_collection_v0.parallel_env(n_agents=3, n_foods=4, max_cycles=6, seed=0)
+    env.reset(seed=2)
+    assert env.state_space.shape == (4 * 3 + 2 * 4,) and env.state_space is env.unwrapped.state_space
+    for _ in range(6):
+        s = env.core.state
+        state = env.state()
+        expected = np.concatenate([s.agent_pos[0].numpy().ravel(), s.agent_vel[0].numpy().ravel(),
+                                   s.food_pos[0].numpy().ravel()])  # fmt: skip
+        assert state.dtype == np.float32 and np.array_equal(state, expected) and env.state_space.contains(state)
+        env.step({a: np.full(5, 0.9, np.float32) * (a == "agent_0") for a in env.agents})
+    assert env.agents == [] and env.core.config.episode_length == 6
+    cfg = food_collection_v0.parallel_env(config=GameConfig(n_agents=2), max_cycles=3).core.config
+    assert (cfg.n_agents, cfg.episode_length) == (2, 3)
+
+
+def test_human_render_mode_shows_frames_in_a_window(monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("pygame")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    env = food_collection_v0.parallel_env(n_agents=2, render_mode="human", max_cycles=3)
+    env.metadata = {**env.metadata, "render_fps": 1000}
+    env.reset(seed=0)
+    window = env._window
+    assert window is not None and window.screen.get_size() == (400, 400)
+    while env.agents:
+        env.step({a: np.zeros(5, np.float32) for a in env.agents})
+    assert env.render() is None
+    rgb = food_collection_v0.parallel_env(n_agents=2, render_mode="rgb_array", seed=0)
+    rgb.reset(seed=0)
+    env.reset(seed=0)
+    shown = np.asarray(window._pygame.surfarray.array3d(window.screen)).transpose(1, 0, 2)
+    assert np.array_equal(shown, rgb.render())  # the window shows the rgb_array frame
+    env.close()
+    assert env._window is None
+
+
+def test_supersuit_wrappers_and_cleanrl_vectorisation() -> None:
+    """SuperSuit's common wrappers, and CleanRL's recipe: one vector env whose sub-envs are the agents."""
+    ss = pytest.importorskip("supersuit")
+    wrapped = ss.black_death_v3(food_collection_v0.parallel_env(n_agents=3, max_cycles=4))
+    wrapped.reset(seed=0)
+    steps = 0
+    while wrapped.agents and steps < 10:  # black_death sends step({}) after the truncation: one zero step more
+        obs, rewards, *_ = wrapped.step({a: wrapped.action_space(a).sample() for a in wrapped.agents})
+        steps += 1
+    assert steps == 5 and not wrapped.agents and all(np.all(o == 0) for o in obs.values())
+    assert set(rewards.values()) == {0.0}
+    for make in (
+        lambda e: ss.clip_reward_v0(e, lower_bound=-1, upper_bound=1),
+        lambda e: ss.dtype_v0(e, np.float64),
+        lambda e: ss.normalize_obs_v0(ss.dtype_v0(e, np.float32)),
+        lambda e: ss.frame_stack_v1(e, 3),
+        lambda e: ss.agent_indicator_v0(e),
+    ):
+        parallel_api_test(make(food_collection_v0.parallel_env(n_agents=3)), num_cycles=30)
+
+    env = ss.pettingzoo_env_to_vec_env_v1(food_collection_v0.parallel_env(n_agents=3, max_cycles=5))
+    envs = ss.concat_vec_envs_v1(env, 2, num_cpus=0, base_class="gymnasium")
+    obs, _ = envs.reset(seed=0)
+    assert obs.shape == (6, 4 + 2 * 3 + 4 * 2)  # 2 games x 3 agents
+    for t in range(12):  # past the end of an episode: the vector env resets the game itself
+        obs, rewards, terms, truncs, _ = envs.step(np.stack([envs.action_space.sample() for _ in range(6)]))
+        assert obs.shape == (6, 18) and rewards.shape == (6,) and np.isfinite(rewards).all()
+        assert truncs.all() == (t % 5 == 4) and not terms.any()
+    envs.close()
+
+
+def play(env: FoodCollectionParallelEnv, seed: int) -> list:
     obs, _ = env.reset(seed=seed)
     record = [obs]
     rng = np.random.default_rng(seed)
@@ -80,8 +175,11 @@ def test_truncation_rewards_and_infos() -> None:
         assert all(isinstance(r, float) for r in rewards.values())
         gaps = [abs(rewards[a] - infos[a]["true_reward"]) for a in rewards]
         assert all(0 < g <= 2.0 + 1e-4 for g in gaps)  # noisy reward, true reward in the info; |gap| <= sigma theta
-    with pytest.raises(RuntimeError, match="call reset"):
-        env.step({})
+    assert env.step({}) == ({}, {}, {}, {}, {})  # after the end: no live agents, nothing happens (as mpe2)
+    with pytest.raises(ValueError, match=r"the episode is over \(no live agents\), got actions for \['agent_0'\]"):
+        env.step({"agent_0": np.zeros(5, np.float32)})
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
+        food_collection_v0.parallel_env().step({})
 
 
 def test_discrete_actions_are_one_hot() -> None:
@@ -148,7 +246,8 @@ def test_render_shows_occupied_foods() -> None:
     [
         ({"n_agent": 3}, TypeError, r"unknown option\(s\) \['n_agent'\]; game options are \['n_agents'"),
         ({"action_type": "box"}, ValueError, r"action_type must be one of \('continuous', 'discrete'\)"),
-        ({"render_mode": "human"}, ValueError, r"render_mode must be one of \(None, 'rgb_array'\)"),
+        ({"render_mode": "ansi"}, ValueError, r"render_mode must be one of \(None, 'human', 'rgb_array'\)"),
+        ({"max_cycles": 5, "episode_length": 6}, TypeError, "max_cycles=5 and episode_length=6 disagree"),
         ({"n_agents": 0}, ValueError, "env.n_agents must be an integer >= 1"),
         ({"noise_rate": -1.0}, ValueError, "noise_rate"),
         ({"config": GameConfig(), "n_agents": 3}, TypeError, "either config or game options"),

@@ -1,10 +1,16 @@
-"""Numpy drawing of one food-collection game (no pygame): agents, foods, and which foods are occupied.
+"""Numpy drawing of one food-collection game: agents, foods, and which foods are occupied.
+
+The drawing is numpy only; ``HumanWindow`` (the PettingZoo "human" render mode) shows the frames with pygame,
+imported only when a window is opened (``pip install edpc_ray[render]``; headless: ``SDL_VIDEODRIVER=dummy``).
 
 Colours follow the paper's Fig. 2: agents are green discs, foods black crosses. An occupied food is drawn in
 orange with a ring at the occupancy radius; agents in contact with another agent are drawn red.
 """
 
 from __future__ import annotations
+
+import os
+from typing import Any
 
 import numpy as np
 
@@ -72,3 +78,39 @@ def frame_strip(frames: list[np.ndarray], gap: int = 4) -> np.ndarray:
     for frame in frames:
         parts += [frame, spacer]
     return np.concatenate(parts[:-1], axis=1)
+
+
+class HumanWindow:
+    """A pygame window that shows RGB frames at a given rate (as mpe2's "human" mode)."""
+
+    def __init__(self, width: int, height: int, title: str) -> None:
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+        try:
+            import pygame
+        except ImportError as err:
+            raise ImportError(
+                'render_mode="human" needs pygame: pip install "edpc_ray[render]" (or use render_mode="rgb_array")'
+            ) from err
+        self._pygame: Any = pygame
+        pygame.display.init()
+        try:
+            self.screen = pygame.display.set_mode((width, height))
+        except pygame.error as err:
+            pygame.display.quit()
+            raise RuntimeError(
+                f"render_mode='human' could not open a window ({err}); without a display use "
+                "render_mode='rgb_array', or SDL_VIDEODRIVER=dummy for a window that shows nothing"
+            ) from err
+        pygame.display.set_caption(title)
+        self.clock = pygame.time.Clock()
+
+    def show(self, frame: np.ndarray, fps: float) -> None:
+        """Draw frame [H, W, 3] uint8 and wait so that frames come at most ``fps`` per second."""
+        pygame = self._pygame
+        pygame.surfarray.blit_array(self.screen, np.ascontiguousarray(frame.transpose(1, 0, 2)))
+        pygame.event.pump()  # keeps the window responsive
+        pygame.display.flip()
+        self.clock.tick(fps)
+
+    def close(self) -> None:
+        self._pygame.display.quit()
