@@ -5,6 +5,8 @@
 - ``sweep --config F --grid key=v1,v2 [--grid ...] --seeds S``: a grid of runs with Ray Tune.
 - ``report --config F``: the robustness table (noise rate x algorithm, as Table I / II) from the MLflow runs.
 - ``check --config F [--set ...]``: validate the config and run one tiny training step without Ray.
+- ``evaluate (--weights F.safetensors | --run RUN_ID) [--agents 3,6,12] [--noise-rate S] [--video F.gif]``: score
+  a trained agent set at any N (zero-shot scale-up) against random and scripted agents on the same games.
 """
 
 from __future__ import annotations
@@ -182,6 +184,62 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """A saved agent set (file or MLflow run) at each N of --agents, with random and scripted on the same games."""
+    import tempfile
+
+    import torch
+
+    from edpc_ray.config import config_from_dict, parse_value
+    from edpc_ray.policy import load_agent_set, network_of
+    from edpc_ray.zero_shot import format_rows, game_for, record_episode, score_agent_set
+
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.run:
+            from edpc_ray.tracking import download_agent_set, resolve_tracking_uri
+
+            uri = resolve_tracking_uri(load_config(args.config, args.set).tracking_uri)
+            try:
+                tree, weights = download_agent_set(uri, args.run, Path(tmp))
+            except ValueError as err:
+                raise ConfigError(f"--run {args.run}: {err}") from err
+            sets = {k: parse_value(v) for k, v in (item.partition("=")[::2] for item in args.set)}
+            config, source = config_from_dict(tree, sets), f"MLflow run {args.run}"
+        else:
+            config, weights, source = load_config(args.config, args.set), Path(args.weights), args.weights
+        try:
+            agents = load_agent_set(weights)
+        except (OSError, ValueError) as err:
+            raise ConfigError(f"--weights {args.weights}: {err}") from err
+    k = len(agents)
+    variant, hidden = network_of(agents)
+    try:
+        sizes = [int(n) for n in args.agents.split(",")] if args.agents else [k, 2 * k, 4 * k]
+    except ValueError as err:
+        raise ConfigError(f"--agents must be comma-separated integers, got {args.agents!r}") from err
+    game = game_for(config.env, args.noise_rate)
+    print(f"{k}-agent set ({variant}, hidden {hidden}) from {source}; game agent i is played by set agent i mod {k}")
+    foods = "L = N" if game.n_foods is None else f"L = {game.n_foods}"
+    print(f"game: {foods} foods, {game.episode_length} steps, collision penalty {game.collision_penalty!r}, "
+          f"occupancy bonus {game.occupancy_bonus}")  # fmt: skip
+    print(f"{args.episodes} episodes per N, {args.rewards} rewards, sigma={game.noise_rate:g}, the same games for "
+          "the set, random and scripted (mean reward per agent and episode)")  # fmt: skip
+    try:
+        rows = score_agent_set(agents, game, sizes, args.episodes, seed=args.seed, rewards=args.rewards)
+    except ValueError as err:
+        raise ConfigError(str(err)) from err
+    print(format_rows(rows))
+    if args.video:
+        path, reward = record_episode(agents, game.with_agents(sizes[0]), args.video, seed=args.seed)
+        print(f"video: {path} (one episode at N={sizes[0]}, mean true reward {reward:.2f} per agent)")
+        if args.run:
+            from edpc_ray.tracking import log_file
+
+            print(f"logged to the run: {log_file(uri, args.run, path.resolve(), 'evaluate')}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m edpc_ray.main", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -203,6 +261,28 @@ def build_parser() -> argparse.ArgumentParser:
     common(report, config_required=False)
     report.add_argument("--plot", default="robustness.png", help="where to write the reward-vs-noise plot")
     report.set_defaults(func=cmd_report)
+    evaluate = sub.add_parser(
+        "evaluate",
+        help="score a trained agent set at any N against random and scripted (no Ray)",
+        description="Score a saved agent set at each N (zero-shot scale-up: the set tiled, game agent i is played "
+        "by set agent i mod K) against random and scripted agents on the same games. The game's other options come "
+        "from the run's config (--run) or --config/--set.",
+        epilog="examples:\n  python -m edpc_ray.main evaluate --weights best_agents.safetensors --agents 3,6,12\n"
+        "  python -m edpc_ray.main evaluate --run RUN_ID --agents 12,24,48 --noise-rate 3 --video episode.gif",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    common(evaluate, config_required=False)
+    source = evaluate.add_mutually_exclusive_group(required=True)
+    source.add_argument("--weights", help="a safetensors agent set (model/best_agents.safetensors of a run)")
+    source.add_argument("--run", metavar="RUN_ID", help="an MLflow run: its agent set and config")
+    evaluate.add_argument("--agents", metavar="N1,N2", help="game sizes (default: K, 2K, 4K for a K-agent set)")
+    evaluate.add_argument("--noise-rate", type=float, help="sigma of the games (default: the config's)")
+    evaluate.add_argument("--episodes", type=int, default=1000, help="episodes per N and policy")
+    evaluate.add_argument("--rewards", choices=("true", "noisy"), default="true", help="score true r or received")
+    evaluate.add_argument("--seed", type=int, default=0, help="seed of the games and the agents' sampling")
+    evaluate.add_argument("--threads", type=int, default=1, help="torch threads")
+    evaluate.add_argument("--video", metavar="PATH.gif", help="write an animated GIF of one episode at the first N")
+    evaluate.set_defaults(func=cmd_evaluate)
     check = sub.add_parser("check", help="validate a config and take one tiny step (no Ray)")
     common(check)
     check.set_defaults(func=cmd_check)

@@ -75,6 +75,33 @@ def finish_run(tracking_uri: str, run_id: str, status: str) -> None:
     MlflowClient(tracking_uri).set_terminated(run_id, status)
 
 
+AGENT_SET_ARTIFACT = "model/best_agents.safetensors"
+
+
+def download_agent_set(tracking_uri: str, run_id: str, dst: Path) -> tuple[dict[str, Any], Path]:
+    """A run's config (its ``config.json``) and chosen agent set (``model/best_agents.safetensors``), into dst."""
+    from mlflow.exceptions import MlflowException
+
+    client = MlflowClient(tracking_uri)
+    try:
+        client.get_run(run_id)
+    except MlflowException as err:
+        raise ValueError(f"no MLflow run {run_id!r} at {tracking_uri}") from err
+    try:
+        weights = Path(client.download_artifacts(run_id, AGENT_SET_ARTIFACT, str(dst)))
+    except (MlflowException, OSError) as err:
+        raise ValueError(f"MLflow run {run_id} has no {AGENT_SET_ARTIFACT} (did it finish?)") from err
+    config = json.loads(Path(client.download_artifacts(run_id, "config.json", str(dst))).read_text())
+    return config, weights
+
+
+def log_file(tracking_uri: str, run_id: str, path: Path, folder: str) -> str:
+    """Log one file to a run's artifacts under ``folder``; returns its artifact URI."""
+    client = MlflowClient(tracking_uri)
+    client.log_artifact(run_id, str(path), folder)
+    return f"{client.get_run(run_id).info.artifact_uri}/{folder}/{path.name}"
+
+
 class StageLogger:
     """What the controller logs, per stage and individual."""
 

@@ -164,6 +164,23 @@ def flatten_obs(obs: EntityObs) -> Tensor:
     return torch.cat([obs.self_, obs.foods.reshape(*lead, -1), obs.others.reshape(*lead, -1)], dim=-1)
 
 
+def unflatten_obs(flat: Tensor, n_foods: int) -> EntityObs:
+    """The inverse of ``flatten_obs``: rows [..., N, obs_dim] (PettingZoo observations) -> EntityObs."""
+    n = flat.shape[-2]
+    if flat.shape[-1] != flat_obs_dim(n, n_foods):
+        raise ValueError(
+            f"observation rows of {flat.shape[-1]} features do not fit N={n} agents and L={n_foods} foods "
+            f"({flat_obs_dim(n, n_foods)} features)"
+        )
+    lead = flat.shape[:-1]
+    foods_end = SELF_DIM + FOOD_DIM * n_foods
+    return EntityObs(
+        flat[..., :SELF_DIM],
+        flat[..., SELF_DIM:foods_end].reshape(*lead, n_foods, FOOD_DIM),
+        flat[..., foods_end:].reshape(*lead, n - 1, OTHER_DIM),
+    )
+
+
 def reset_state(
     batch_size: int,
     n_agents: int,
