@@ -264,9 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate = sub.add_parser(
         "evaluate",
         help="score a trained agent set at any N against random and scripted (no Ray)",
-        description="Score a saved agent set at each N (zero-shot scale-up: the set tiled, game agent i is played "
-        "by set agent i mod K) against random and scripted agents on the same games. The game's other options come "
-        "from the run's config (--run) or --config/--set.",
+        description="Score a saved agent set at each N against random and scripted agents on the same games.\n"
+        "Zero-shot scale-up: the set is tiled, game agent i is played by set agent i mod K.\n"
+        "The game's other options: the run's config with --set on top (--run), or --config / --set (--weights).",
         epilog="examples:\n  python -m edpc_ray.main evaluate --weights best_agents.safetensors --agents 3,6,12\n"
         "  python -m edpc_ray.main evaluate --run RUN_ID --agents 12,24,48 --noise-rate 3 --video episode.gif",
         formatter_class=argparse.RawDescriptionHelpFormatter,
