@@ -23,6 +23,7 @@ from edpc_ray.storage import Storage
 from edpc_ray.tracking import StageLogger
 
 PROGRESS_CHUNKS = 10  # train calls per stage and individual: progress lines and crash-loss granularity
+CURVE_POINTS = 100  # learning-curve points kept per stage and individual (results records stay small)
 
 
 def individual_cpus(config: RunConfig) -> float:
@@ -36,6 +37,19 @@ def individual_cpus(config: RunConfig) -> float:
 def _stderr(values: np.ndarray) -> float:
     """Standard error of the mean of per-episode values (nan for fewer than two)."""
     return float(np.std(values, ddof=1) / math.sqrt(values.size)) if values.size > 1 else float("nan")
+
+
+def compress_curve(points: list[tuple[int, float, float]], max_points: int = CURVE_POINTS) -> list[list[float]]:
+    """A stage's learning curve in at most ``max_points`` points: contiguous groups of training rounds, each
+    (episodes at the group's end, mean true reward, mean received reward), rounded to 3 decimals.
+
+    Args:
+        points: (episodes so far in the stage, received, true) per training round (``TrainReport.curve``).
+    """
+    if not points:
+        return []
+    groups = np.array_split(np.asarray(points, dtype=np.float64), min(max_points, len(points)))
+    return [[int(g[-1, 0]), round(float(g[:, 2].mean()), 3), round(float(g[:, 1].mean()), 3)] for g in groups]
 
 
 def _fmt_eta(seconds: float) -> str:
@@ -68,6 +82,7 @@ class Controller:
             "lineage": [],
             "validation": [],
             "run_id": run_id,
+            "curves": [],
         }
 
     def say(self, text: str) -> None:
@@ -113,10 +128,13 @@ class Controller:
         )
         done, start = 0, time.perf_counter()
         last_print = -math.inf
+        rounds: list[list[tuple[int, float, float]]] = [[] for _ in self.actors]
         while done < episodes:
             step = min(chunk, episodes - done)
             reports = ray.get([a.train.remote(step) for a in self.actors])  # individual order
             done += max(r.episodes for r in reports)
+            for curve, r in zip(rounds, reports, strict=True):
+                curve.extend(r.curve)
             elapsed = time.perf_counter() - start
             if self.log:
                 self.log.train(s, n_agents, reports)
@@ -129,6 +147,10 @@ class Controller:
                         f"reward noisy {r.mean_reward:8.2f} true {r.mean_true_reward:8.2f}  "
                         f"{r.env_steps_per_s:7.0f} steps/s {r.updates_per_s:5.1f} upd/s  ETA {_fmt_eta(eta)}"
                     )
+        self.record.setdefault("curves", []).append({  # noise-free training reward against episodes (Fig. 3)
+            "stage": s, "n_agents": n_agents, "episodes": done, "wall_s": round(time.perf_counter() - start, 1),
+            "individuals": [compress_curve(curve) for curve in rounds],
+        })  # fmt: skip
 
     def _breed(self, s: int, seeds: list[int]) -> None:
         """Algorithm 1 lines 4-14: validate, select, mutate, merge, ship the agents actor to actor."""
@@ -212,6 +234,7 @@ class Controller:
             "nodes": self.record.get("nodes", []),
             "pids": [pid for _, pid in ray.get([a.node.remote() for a in self.actors])],
             "lineage": self.record["lineage"],
+            "curves": self.record.get("curves", []),  # per stage: [episodes, true, received] per individual
         }
         self.storage.save_json("summary.json", summary)
         if self.log:
