@@ -166,6 +166,7 @@ class RunConfig:
     seed: int = 0
     tracking_uri: str = ""  # "" = MLFLOW_TRACKING_URI or sqlite:///<cwd>/mlflow.db
     storage_path: str = "edpc_runs"  # checkpoints: a local path or a pyarrow filesystem URI
+    results_dir: str = ""  # "" = off; else each finished run writes <results_dir>/<name>/<record>.json (results.py)
     progress_every_s: float = 10.0  # seconds between progress lines
     env: GameConfig = field(default_factory=GameConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)

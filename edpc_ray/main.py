@@ -4,6 +4,8 @@
   cluster in RAY_ADDRESS when set (as under ``ray job submit``), otherwise starts a local Ray.
 - ``sweep --config F --grid key=v1,v2 [--grid ...] --seeds S``: a grid of runs with Ray Tune.
 - ``report --config F``: the robustness table (noise rate x algorithm, as Table I / II) from the MLflow runs.
+- ``report --results results/<name> [--out DIR]``: Table I, Table II and Fig. 3 from the committed run records
+  alone (``results.py``, ``report.py``).
 - ``check --config F [--set ...]``: validate the config and run one tiny training step without Ray.
 """
 
@@ -82,7 +84,29 @@ def run_training(config: RunConfig, *, resume: str | None = None, run_dir: str |
         ray.kill(controller)
     finish_run(tracking_uri, run_id, "FINISHED")
     summary.update(run_id=run_id, tracking_uri=tracking_uri, run_dir=storage.uri)
+    record_result(config, summary)
     return summary
+
+
+def record_result(config: RunConfig, summary: dict[str, Any]) -> None:
+    """After a successful run: its results record (``results_dir``; off when empty), named in the summary."""
+    from edpc_ray.results import write_record
+
+    path = write_record(config, summary)
+    if path is not None:
+        summary["record"] = str(path)
+        print(f"[edpc] results record: {path}", flush=True)
+
+
+def skip_recorded(config: RunConfig) -> bool:
+    """Whether this run's results record exists already (then the run is skipped, and this says so)."""
+    from edpc_ray.results import existing_record
+
+    path = existing_record(config)
+    if path is not None:
+        print(f"[edpc] skip {config.algorithm} sigma={config.env.noise_rate:g} seed={config.seed}: its record "
+              f"exists at {path} (delete it to run again)", flush=True)  # fmt: skip
+    return path is not None
 
 
 def print_summary(summary: dict[str, Any]) -> None:
@@ -108,6 +132,8 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     config = _config_of_run(args) if args.resume and not args.config else load_config(args.config, args.set)
+    if skip_recorded(config):
+        return 0
     started = _init_ray()
     try:
         print_summary(run_training(config, resume=args.resume))
@@ -168,7 +194,15 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    """Table I / II from the MLflow store: test reward per noise rate and algorithm, and a plot."""
+    """Table I / II from the MLflow store (``--config``) or from the run records (``--results``), and plots."""
+    if args.results:
+        from edpc_ray.report import render_report
+
+        out = Path(args.out) if args.out else Path(args.results) / "report"
+        written = render_report(args.results, out, window=args.window)
+        print(written["markdown"].read_text(), end="")
+        print("\nwrote: " + ", ".join(str(p) for p in written.values()))
+        return 0
     from edpc_ray.evaluate import format_table, plot_noise_curves
     from edpc_ray.tracking import finished_runs, resolve_tracking_uri
 
@@ -199,9 +233,12 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2", help="a grid axis")
     sweep.add_argument("--seeds", type=int, default=1, help="seeds 0..S-1 per grid point")
     sweep.set_defaults(func=cmd_sweep)
-    report = sub.add_parser("report", help="Table I / II from the MLflow runs of the config's experiment")
+    report = sub.add_parser("report", help="Table I / II (and Fig. 3) from MLflow runs or from run records")
     common(report, config_required=False)
     report.add_argument("--plot", default="robustness.png", help="where to write the reward-vs-noise plot")
+    report.add_argument("--results", metavar="DIR", help="render from the run records in DIR (results/<name>)")
+    report.add_argument("--out", metavar="DIR", help="with --results: output folder (default DIR/report)")
+    report.add_argument("--window", type=int, default=1000, help="Fig. 3 moving average, episodes (paper: 1e3)")
     report.set_defaults(func=cmd_report)
     check = sub.add_parser("check", help="validate a config and take one tiny step (no Ray)")
     common(check)

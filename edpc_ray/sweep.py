@@ -1,5 +1,8 @@
 """Grids of runs (noise rate x algorithm x seed) with Ray Tune; the only module that imports ray.tune.
 
+Grid points whose results record exists already (``results_dir``) are skipped, so a sweep can be run again,
+on any machine, to fill a table's missing cells.
+
 Each trial is one whole EDPC run: its trial function starts the controller and K individual actors, which
 join the trial's placement group. The group is sized exactly (one bundle for the trial function, K for the
 individuals): an actor beyond the reserved bundles would wait forever.
@@ -8,12 +11,14 @@ individuals): an actor beyond the reserved bundles would wait forever.
 from __future__ import annotations
 
 import itertools
+import json
 from pathlib import Path
 from typing import Any
 
 from ray import tune
 
 from edpc_ray.config import ConfigError, RunConfig, config_from_dict, parse_value, without_preset
+from edpc_ray.results import existing_record
 from edpc_ray.tracking import resolve_tracking_uri
 
 TRIAL_CPUS = 0.01  # the trial function only waits on the controller
@@ -54,7 +59,10 @@ def _trial(params: dict[str, Any]) -> None:
 def run_sweep(
     config: RunConfig, grid: dict[str, list[Any]], seeds: int = 1, overrides: list[str] | None = None
 ) -> list[dict[str, Any]]:
-    """Run every grid point (x seeds) as a Tune trial; returns per trial its name, test reward and MLflow run."""
+    """Run every grid point (x seeds) as a Tune trial; returns per trial its name, test reward and MLflow run.
+
+    A point whose results record exists is not run: it is reported with the record's test reward.
+    """
     import ray
 
     if seeds < 1:
@@ -64,10 +72,21 @@ def run_sweep(
     base["tracking_uri"] = resolve_tracking_uri(config.tracking_uri)
     if "://" not in config.storage_path:
         base["storage_path"] = str(Path(config.storage_path).resolve())
-    configs = []
+    if config.results_dir and "://" not in config.results_dir:
+        base["results_dir"] = str(Path(config.results_dir).resolve())
+    configs, skipped = [], []
     for point in grid_points(grid, seeds):
         tree = without_preset(base) if "algorithm" in point else base  # each algorithm's own preset applies
         configs.append((tree, point, config_from_dict(tree, point)))  # every point validated before any trial
+    for tree, point, point_config in list(configs):
+        record = existing_record(point_config)
+        if record is not None:
+            print(f"[edpc] sweep: skip {trial_name(point)}: its record exists at {record}", flush=True)
+            configs.remove((tree, point, point_config))
+            test = json.loads(record.read_text())["test"]["reward"]
+            skipped.append({"trial": trial_name(point), "test_reward": test, "run_id": f"(record {record.name})"})
+    if not configs:
+        return sorted(skipped, key=lambda r: r["trial"])
     k = config.evolution.population_size
     total = ray.cluster_resources().get("CPU", 1.0)
     cpus = config.individual.num_cpus or round(min(1.0, (total - TRIAL_CPUS) / k), 2)
@@ -91,4 +110,4 @@ def run_sweep(
         if result.error:
             raise RuntimeError(f"trial {result.config['trial']['name']} failed: {result.error}")
         out.append({"trial": result.config["trial"]["name"], **result.metrics})
-    return sorted(out, key=lambda r: r["trial"])
+    return sorted(out + skipped, key=lambda r: r["trial"])

@@ -69,7 +69,7 @@ def test_flat_params_are_dotted_and_complete():
     flat = load_config(None).flat()
     assert flat["env.noise_rate"] == 0.0 and flat["curriculum.stage_agents"] == [3, 6, 12]
     assert all("." in k for k in flat if k not in {"name", "algorithm", "seed", "tracking_uri", "storage_path",
-                                                     "progress_every_s"})  # fmt: skip
+                                                     "results_dir", "progress_every_s"})  # fmt: skip
 
 
 def test_baselines_train_one_system_per_seed_unless_asked():

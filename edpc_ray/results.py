@@ -1,0 +1,154 @@
+"""Run records: one small JSON file per finished run, the committed source of the reproduction's tables.
+
+A record holds what the report needs and nothing that lives on one machine: the config, the git commit, the
+algorithm, sigma, final N, seed and K, the test reward with its standard error over T_o noise-free episodes and the
+random / scripted references on the same test games, validation and lineage per stage, and the learning curve.
+Records live in ``<results_dir>/<name>/`` and are named from (algorithm, sigma, N, seed), so a sweep that finds a
+record skips the run: a table fills up over several days and machines. No Ray, no MLflow here.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+from edpc_ray.config import RunConfig
+
+SCHEMA = 1
+REPO = Path(__file__).resolve().parent.parent
+
+
+def record_name(algorithm: str, noise_rate: float, n_agents: int, seed: int) -> str:
+    """``edpc-sigma3-N12-seed0.json``: deterministic from what identifies a cell's sample."""
+    return f"{algorithm}-sigma{noise_rate:g}-N{n_agents}-seed{seed}.json"
+
+
+def record_dir(config: RunConfig) -> Path | None:
+    """``<results_dir>/<name>`` (relative paths against the working directory), or None when records are off."""
+    return Path(config.results_dir) / config.name if config.results_dir else None
+
+
+def record_path(config: RunConfig) -> Path | None:
+    folder = record_dir(config)
+    if folder is None:
+        return None
+    n_final = config.curriculum.stages[-1][0]
+    return folder / record_name(config.algorithm, config.env.noise_rate, n_final, config.seed)
+
+
+def existing_record(config: RunConfig) -> Path | None:
+    """The path of this run's record if it exists already (the run is then skipped), else None."""
+    path = record_path(config)
+    return path if path is not None and path.is_file() else None
+
+
+def git_commit(repo: Path = REPO) -> dict[str, Any] | None:
+    """The code's commit and whether the work tree differed from it; None outside a git checkout."""
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True, timeout=10)
+        if sha.returncode != 0:
+            return None
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo, capture_output=True, text=True,
+            timeout=10,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"sha": sha.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+
+
+def _finite(tree: Any) -> Any:
+    """Non-finite floats as None: records are strict JSON (readable by any tool)."""
+    if isinstance(tree, dict):
+        return {k: _finite(v) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return [_finite(v) for v in tree]
+    if isinstance(tree, float) and not math.isfinite(tree):
+        return None
+    return tree
+
+
+def build_record(config: RunConfig, summary: dict[str, Any], commit: dict[str, Any] | None) -> dict[str, Any]:
+    """The record of one finished run from its config and the controller's summary (``Controller._final_test``)."""
+    stages = config.curriculum.stages
+    validation = summary.get("validation", [])  # boundary s (s >= 1): stage s-1's population, per agent
+    lineage = summary.get("lineage", [])
+    per_stage = []
+    for s, (n_agents, episodes) in enumerate(stages):
+        after = validation[s] if s < len(validation) else summary.get("selection_rewards")
+        per_stage.append({
+            "stage": s, "n_agents": n_agents, "episodes": episodes,
+            "lineage": lineage[s] if s < len(lineage) else None,  # how this stage's population was bred
+            "validation": after,  # per individual, per agent: the T_m episodes at the end of this stage
+        })  # fmt: skip
+    ev = config.evolution
+    record = {
+        "schema": SCHEMA,
+        "name": config.name,
+        "algorithm": config.algorithm,
+        "noise_rate": config.env.noise_rate,
+        "n_agents": stages[-1][0],
+        "seed": config.seed,
+        "best_of": summary["best_of"],
+        "commit": commit,
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "run_id": summary.get("run_id"),
+        "test": {
+            "reward": summary["best_test_reward"],  # mean per-agent episode reward of the chosen set, noise-free
+            "stderr": summary["test_stderr"],  # over the T_o episodes
+            "episodes": ev.test_episodes,
+            "individual_rewards": summary["test_rewards"],
+            "best_individual": summary["best_individual"],
+            "excluded": summary.get("excluded", []),
+        },
+        "reference": summary["reference"],
+        "fraction_of_scripted": summary["fraction_of_scripted"],
+        "selection": {
+            "episodes": ev.validation_episodes,
+            "rewards": ev.validation_rewards,
+            "fitness": summary["selection_fitness"],
+        },
+        "stages": per_stage,
+        "curves": summary.get("curves", []),
+        "config": config.to_dict(),
+    }
+    return _finite(record)
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> Path:
+    """Write ``data`` to ``path`` so that a reader sees the old file or the whole new one, never a part."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=1, allow_nan=False)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def write_record(config: RunConfig, summary: dict[str, Any]) -> Path | None:
+    """Write the run's record (driver side, after a successful run); None when ``results_dir`` is off."""
+    path = record_path(config)
+    if path is None:
+        return None
+    return write_json_atomic(path, build_record(config, summary, git_commit()))
+
+
+def load_records(folder: str | Path) -> list[dict[str, Any]]:
+    """Every record in ``folder`` (not its subfolders), sorted by file name; other JSON files are ignored."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no results folder at {folder}")
+    records = []
+    for path in sorted(folder.glob("*.json")):
+        data = json.loads(path.read_text())
+        if isinstance(data, dict) and data.get("schema") == SCHEMA and "test" in data:
+            records.append(data)
+    return records
