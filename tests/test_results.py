@@ -196,3 +196,19 @@ def test_smoke_run_writes_its_record_and_train_then_skips(ray_local, tmp_path, c
 
     md = render_report(path.parent, tmp_path / "report")["markdown"].read_text()
     assert _row(md, "3", "6")[2].startswith(f"{rec['test']['reward']:.2f} ± – (n=1) · paper 37.410")
+
+
+@pytest.mark.parametrize(("layout", "stages"), [("n6", (3, 6)), ("n12", (3, 6, 12))])
+def test_repro_configs_keep_the_papers_structure(layout, stages):
+    root = SMOKE.parent / "repro"
+    for algorithm in ("edpc", "epc", "maddpg", "r_maddpg", "ra_epc", "ra_epc_mutation"):
+        c = load_config(root / f"{layout}.yaml", [f"algorithm={algorithm}"])
+        ev = c.evolution
+        assert (c.name, c.results_dir, c.env.truncation) == ("repro", "results", 2.0)
+        assert (ev.mutation_prob, ev.selection_alpha, ev.validation_episodes, ev.test_episodes) == (0.25, 3, 25, 10_000)
+        assert ev.validation_rewards == "noisy" and ev.top_n == 2
+        if c.curriculum.enabled:
+            assert ev.population_size == 3 and tuple(n for n, _ in c.curriculum.stages) == stages
+        else:  # baselines: one system at the final N for the curriculum's total episodes
+            assert ev.population_size == 1
+            assert c.curriculum.stages == ((stages[-1], sum(c.curriculum.stage_episodes)),)

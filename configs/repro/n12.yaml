@@ -1,0 +1,27 @@
+# Reproduction, N = 12 rows of Table I and Table II (issue 10): stages 3 -> 6 -> 12, records in results/repro/.
+# The paper's structure, reduced schedule: as configs/repro/n6.yaml (K = 3, T_m = 25 noisy, mu = 0.25,
+# alpha = 3, theta = 2, top-2 for EPC, T_o = 1e4; the baselines train at N = 12 for the sum of the stages'
+# episodes), with the paper's three stages.
+# Differs from the paper:
+# - stage_episodes: PLACEHOLDER [6400, 6400, 6400], not the paper's [1e5, 5e4, 5e4] per individual. To be
+#   sized by the lead from measured stage cost; the N = 12 stage costs several times the N = 6 stage per
+#   episode (state what the column costs in the README).
+# - learner: the learning test's settings (see n6.yaml); one update per 100 transitions.
+# Table I's N = 12 rows at sigma = 3, then Table II at sigma = 3 (its EDPC row is Table I's EDPC record; the
+# paper's Table II is at N = 12); existing records are skipped:
+#   python -m edpc_ray.main sweep --config configs/repro/n12.yaml --grid algorithm=maddpg,r_maddpg,epc,edpc --grid env.noise_rate=3 --seeds 3
+#   python -m edpc_ray.main sweep --config configs/repro/n12.yaml --grid algorithm=ra_epc,ra_epc_mutation,edpc --grid env.noise_rate=3 --seeds 3
+#   python -m edpc_ray.main report --results results/repro
+name: repro
+results_dir: results
+env:
+  noise_rate: 3.0
+curriculum:
+  stage_agents: [3, 6, 12]
+  stage_episodes: [6400, 6400, 6400]  # PLACEHOLDER: sized later from measured speeds
+learner:
+  hidden: 32
+  batch_size: 256
+  warmup_transitions: 2048
+  lr_actor: 3.0e-3
+  lr_nature: 1.0e-2

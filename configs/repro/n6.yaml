@@ -1,0 +1,33 @@
+# Reproduction, N = 6 rows of Table I (issue 10): stages 3 -> 6, records in results/repro/ (report --results).
+# The paper's structure, reduced schedule. As the paper (section V-B): K = 3, T_m = 25 validation episodes
+# (noisy rewards), mu = 0.25, alpha = 3, theta = 2, EPC's top-2 parents, T_o = 1e4 noise-free test episodes (all
+# code defaults); sigma in {1, 2, 3, 6} per run; the baselines (MADDPG, R-MADDPG: one system per seed, K = 1)
+# train at N = 6 for the sum of the stages' episodes, as the paper gives them the curriculum's total.
+# Differs from the paper:
+# - stages 3 -> 6 instead of 3 -> 6 -> 12: the paper reads its N = 6 row off a 6-agent system; we train that
+#   system as its own run (the issue: "N = 6 rows come from 3 -> 6 runs").
+# - stage_episodes: PLACEHOLDER [6400, 6400], not the paper's [1e5, 5e4] per individual. To be sized by the
+#   lead from measured stage cost so that one sigma (4 algorithms x 3 seeds) takes <= 90 min on 2 cores.
+#   6,400 episodes = 1,600 updates at 32 games per round (the learning test's takeoff at N = 3: 1,100-1,740).
+# - learner: the learning test's settings (tests/test_learning.py: hidden 32, batch 256, 2,048-transition
+#   warm-up, lr actor 3e-3 / nature 1e-2), which learn within this budget; the paper does not give them, and the
+#   code defaults (hidden 64, batch 1024, 25,600-transition warm-up) would spend the reduced stages warming up.
+# - one update of all agents per 100 collected transitions (the paper: "updated every 10^3 episode").
+# Fill Table I's N = 6 rows for one sigma (here 3), then all four; existing records are skipped, so the same
+# command resumes a partly filled table on any machine (run from the repository root; commit results/repro/):
+#   python -m edpc_ray.main sweep --config configs/repro/n6.yaml --grid algorithm=maddpg,r_maddpg,epc,edpc --grid env.noise_rate=3 --seeds 3
+#   python -m edpc_ray.main sweep --config configs/repro/n6.yaml --grid algorithm=maddpg,r_maddpg,epc,edpc --grid env.noise_rate=1,2,3,6 --seeds 3
+#   python -m edpc_ray.main report --results results/repro
+name: repro
+results_dir: results
+env:
+  noise_rate: 3.0
+curriculum:
+  stage_agents: [3, 6]
+  stage_episodes: [6400, 6400]  # PLACEHOLDER: sized later from measured speeds
+learner:
+  hidden: 32
+  batch_size: 256
+  warmup_transitions: 2048
+  lr_actor: 3.0e-3
+  lr_nature: 1.0e-2
