@@ -23,6 +23,7 @@ from edpc_ray.envs.food_collection import GameConfig
 VARIANTS = ("maddpg", "r_maddpg", "a_maddpg", "ra_maddpg")
 PARENT_SELECTIONS = ("proportionate", "top_n")
 SELECTION_FORMS = ("monotone", "paper")
+PAIRINGS = ("with_replacement", "distinct")
 VALIDATION_REWARDS = ("noisy", "true")
 DTYPES = ("float32", "bfloat16")
 NATURE_REWARDS = ("online", "target")
@@ -108,6 +109,7 @@ class EvolutionConfig:
     selection_alpha: float = 3.0  # alpha of eq. 16
     selection_form: str = "monotone"  # monotone: x = r_A | paper: x = |r_A| (see evolution.py)
     top_n: int = 2  # EPC's number of parents
+    pairing: str = "with_replacement"  # top_n's pairs: with_replacement (a set may pair with itself) | distinct
     mutation: bool = True  # reward-guided mutation (Algorithm 2)
     mutation_prob: float = 0.25  # mu
     validation_episodes: int = 25  # T_m
@@ -118,8 +120,11 @@ class EvolutionConfig:
         _positive("evolution.population_size", self.population_size)
         _choice("evolution.parent_selection", self.parent_selection, PARENT_SELECTIONS)
         _choice("evolution.selection_form", self.selection_form, SELECTION_FORMS)
+        _choice("evolution.pairing", self.pairing, PAIRINGS)
         _choice("evolution.validation_rewards", self.validation_rewards, VALIDATION_REWARDS)
         _positive("evolution.top_n", self.top_n)
+        if self.pairing == "distinct" and self.top_n < 2:
+            _fail(f"evolution.pairing=distinct needs evolution.top_n >= 2, got {self.top_n}")
         _in_range("evolution.mutation_prob", self.mutation_prob, 0.0, 1.0)
         _positive("evolution.validation_episodes", self.validation_episodes)
         _positive("evolution.test_episodes", self.test_episodes)

@@ -169,6 +169,7 @@ class Controller:
         lineage, record = breed(
             fits, rewards, method=ev.parent_selection, mutate=ev.mutation, mutation_prob=ev.mutation_prob,
             alpha=ev.selection_alpha, top_n=ev.top_n, form=ev.selection_form, rng=numpy_rng(c.seed, "breed", s),
+            pairing=ev.pairing,
         )  # fmt: skip
         self.record["validation"].append([r.tolist() for r in rewards])
         self.record["lineage"].append(record.to_dict())

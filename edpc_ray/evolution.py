@@ -9,13 +9,14 @@ in the previous stage's population, an agent index a position within that indivi
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import combinations_with_replacement
+from itertools import combinations, combinations_with_replacement
 from typing import Any
 
 import numpy as np
 
 SELECTION_FORMS = ("monotone", "paper")
 PARENT_METHODS = ("proportionate", "top_n")
+PAIRINGS = ("with_replacement", "distinct")
 
 
 @dataclass(frozen=True)
@@ -170,18 +171,23 @@ def reward_proportionate_parents(
     return parents, record
 
 
-def epc_top_n_parents(fitnesses: np.ndarray, n_children: int, top_n: int = 2) -> tuple[np.ndarray, SelectionRecord]:
+def epc_top_n_parents(
+    fitnesses: np.ndarray, n_children: int, top_n: int = 2, pairing: str = "with_replacement"
+) -> tuple[np.ndarray, SelectionRecord]:
     """EPC's crossover ([21]): the top-n individuals are the parents, children are their pairings.
 
     Our documented reading: rank individuals by fitness (descending, ties to the lower index), take the
-    top ``top_n`` and enumerate ``combinations_with_replacement(ranked_top_n, 2)`` in rank order, cycling when
-    ``n_children`` exceeds their number. For top_n = 2 and K = 3 this gives (best, best), (best, second),
-    (second, second). Deterministic: no rng.
+    top ``top_n`` and enumerate their pairs in rank order, cycling when ``n_children`` exceeds their number.
+    ``pairing="with_replacement"`` (default) enumerates ``combinations_with_replacement(ranked_top_n, 2)``: for
+    top_n = 2 and K = 3, (best, best), (best, second), (second, second), so a child may be one set copied twice.
+    ``pairing="distinct"`` enumerates ``combinations(ranked_top_n, 2)`` (two different parents, top_n >= 2): for
+    top_n = 2 every child is (best, second). Deterministic: no rng.
 
     Args:
         fitnesses: Shape (K,), r_A of each individual.
         n_children: Number of children to breed.
-        top_n: Number of parent individuals, 1 <= top_n <= K.
+        top_n: Number of parent individuals, 1 <= top_n <= K (>= 2 for ``distinct``).
+        pairing: "with_replacement" or "distinct" (``evolution.pairing``).
     Returns:
         parents, shape (n_children, 2), individual indices; and the selection record.
     """
@@ -189,8 +195,12 @@ def epc_top_n_parents(fitnesses: np.ndarray, n_children: int, top_n: int = 2) ->
     _check_n_children(n_children)
     if int(top_n) != top_n or not 1 <= top_n <= r.size:
         raise ValueError(f"evolution.top_n must be an integer in [1, {r.size}], got {top_n}")
-    ranked = np.argsort(-r, kind="stable")[:top_n]
-    pairs = list(combinations_with_replacement([int(i) for i in ranked], 2))
+    if pairing not in PAIRINGS:
+        raise ValueError(f"evolution.pairing must be one of {PAIRINGS}, got {pairing!r}")
+    if pairing == "distinct" and top_n < 2:
+        raise ValueError(f"evolution.pairing=distinct needs evolution.top_n >= 2, got {top_n}")
+    ranked = [int(i) for i in np.argsort(-r, kind="stable")[:top_n]]
+    pairs = list(combinations_with_replacement(ranked, 2) if pairing == "with_replacement" else combinations(ranked, 2))
     chosen = [pairs[k % len(pairs)] for k in range(n_children)]
     parents = np.array(chosen, dtype=np.int64).reshape(n_children, 2)
     return parents, SelectionRecord(method="top_n", probabilities=None, parents=tuple(chosen))
@@ -256,6 +266,7 @@ def breed(
     rng: np.random.Generator,
     top_n: int = 2,
     form: str = "monotone",
+    pairing: str = "with_replacement",
 ) -> tuple[list[tuple[AgentOrigin, ...]], BreedRecord]:
     """One stage boundary (Alg. 1 lines 7-14): K children from the K individuals of the last stage.
 
@@ -270,6 +281,7 @@ def breed(
         agent_rewards_per_individual: K arrays of shape (N,), per-agent mean validation rewards.
         method: "proportionate" (eq. 16) or "top_n" (EPC).
         mutate: Whether to apply reward-guided mutation.
+        pairing: how ``top_n`` pairs its parents (see ``epc_top_n_parents``).
     Returns:
         The lineage of each child (2N origins each) and the record of every decision.
     """
@@ -284,7 +296,7 @@ def breed(
     if method == "proportionate":
         parents, selection = reward_proportionate_parents(fits, alpha, n_children, rng, form)
     elif method == "top_n":
-        parents, selection = epc_top_n_parents(fits, n_children, top_n)
+        parents, selection = epc_top_n_parents(fits, n_children, top_n, pairing)
     else:
         raise ValueError(f"evolution.parent_selection must be one of {PARENT_METHODS}, got {method!r}")
     lineage: list[tuple[AgentOrigin, ...]] = []

@@ -43,6 +43,8 @@ def test_paper_settings():
         (["algorithm=maddpg", "curriculum.enabled=true"], "MLP networks that exist only for a fixed N"),
         (["evolution.top_n=4", "algorithm=epc"], "evolution.top_n (4) must be <= evolution.population_size"),
         (["individual.device=tpu"], "individual.device must be"),
+        (["evolution.pairing=random"], "evolution.pairing must be one of with_replacement, distinct"),
+        (["evolution.pairing=distinct", "evolution.top_n=1"], "evolution.pairing=distinct needs evolution.top_n >= 2"),
         (["nokey"], "--set expects key=value"),
     ],
 )

@@ -125,6 +125,21 @@ def test_epc_top_two_pairings() -> None:
     assert three.tolist() == [[1, 1], [1, 3], [1, 0], [3, 3], [3, 0], [0, 0]]
 
 
+def test_epc_distinct_pairing_never_pairs_a_set_with_itself() -> None:
+    fits = np.array([0.5, 3.0, -1.0, 2.0])
+    two, _ = epc_top_n_parents(fits, n_children=3, pairing="distinct")
+    assert two.tolist() == [[1, 3], [1, 3], [1, 3]]
+    three, _ = epc_top_n_parents(fits, n_children=4, top_n=3, pairing="distinct")
+    assert three.tolist() == [[1, 3], [1, 0], [3, 0], [1, 3]]
+    with pytest.raises(ValueError, match=r"evolution\.pairing"):
+        epc_top_n_parents(fits, n_children=3, top_n=1, pairing="distinct")
+    with pytest.raises(ValueError, match=r"evolution\.pairing"):
+        epc_top_n_parents(fits, n_children=3, pairing="random")
+    lineage, _ = breed(fits, [np.zeros(2)] * 4, method="top_n", mutate=False, mutation_prob=0.25, alpha=3.0,
+                       rng=np.random.default_rng(0), pairing="distinct")  # fmt: skip
+    assert [(o[0].parent, o[-1].parent) for o in lineage] == [(1, 3)] * 4
+
+
 def test_epc_ties_go_to_lower_index_and_bad_top_n() -> None:
     parents, _ = epc_top_n_parents(np.array([1.0, 2.0, 2.0]), n_children=3)
     assert parents.tolist() == [[1, 1], [1, 2], [2, 2]]
