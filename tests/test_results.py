@@ -212,3 +212,25 @@ def test_repro_configs_keep_the_papers_structure(layout, stages):
         else:  # baselines: one system at the final N for the curriculum's total episodes
             assert ev.population_size == 1
             assert c.curriculum.stages == ((stages[-1], sum(c.curriculum.stage_episodes)),)
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_sweep_trials_write_records_to_a_resolved_path_then_skip(ray_local, tmp_path, monkeypatch, capsys):
+    from mlflow.tracking import MlflowClient
+
+    from edpc_ray.sweep import run_sweep
+
+    monkeypatch.chdir(tmp_path)  # a relative results_dir is the driver's, not the trial's working directory
+    config = smoke_config(tmp_path, "name=sweeprec", "results_dir=results")
+    first = run_sweep(config, {"env.noise_rate": [0.0, 3.0]}, seeds=1)
+    paths = [tmp_path / "results" / "sweeprec" / f"edpc-sigma{s}-N6-seed0.json" for s in (0, 3)]
+    records = [json.loads(p.read_text()) for p in paths]
+    assert [r["test"]["reward"] for r in records] == pytest.approx([r["test_reward"] for r in first])
+    assert [r["run_id"] for r in records] == [r["run_id"] for r in first]
+    capsys.readouterr()
+    again = run_sweep(config, {"env.noise_rate": [0.0, 3.0]}, seeds=1)
+    assert capsys.readouterr().out.count("its record exists") == 2
+    assert [r["test_reward"] for r in again] == pytest.approx([r["test_reward"] for r in first])
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert len(client.search_runs([client.get_experiment_by_name("sweeprec").experiment_id])) == 2
