@@ -199,7 +199,11 @@ def cmd_report(args: argparse.Namespace) -> int:
         from edpc_ray.report import render_report
 
         out = Path(args.out) if args.out else Path(args.results) / "report"
-        written = render_report(args.results, out, window=args.window)
+        try:
+            written = render_report(args.results, out, window=args.window)
+        except FileNotFoundError as err:
+            print(f"report: {err}", file=sys.stderr)
+            return 2
         print(written["markdown"].read_text(), end="")
         print("\nwrote: " + ", ".join(str(p) for p in written.values()))
         return 0

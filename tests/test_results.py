@@ -134,6 +134,19 @@ def test_report_is_deterministic_and_draws_non_trivial_figures(records_dir, tmp_
         assert pixels[..., :3].std() > 0.05  # lines and bands, not a blank canvas
 
 
+def test_report_command_renders_from_records_alone(records_dir, tmp_path, capsys):
+    from edpc_ray.main import cli
+
+    assert cli(["report", "--results", str(records_dir), "--out", str(tmp_path / "out")]) == 0
+    printed = capsys.readouterr().out
+    assert "## Table I" in printed and "fig3_N12.png" in printed
+    assert (tmp_path / "out" / "report.md").read_text() == render_report(records_dir, tmp_path / "b")[
+        "markdown"
+    ].read_text()
+    assert cli(["report", "--results", str(tmp_path / "missing")]) == 2
+    assert "no results folder" in capsys.readouterr().err
+
+
 def test_mean_stderr_moving_average_and_curve_compression():
     assert mean_stderr([1.0, 2.0, 3.0]) == pytest.approx((2.0, 1 / math.sqrt(3), 3))
     assert math.isnan(mean_stderr([4.0])[1])
