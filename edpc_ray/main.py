@@ -99,11 +99,13 @@ def record_result(config: RunConfig, summary: dict[str, Any]) -> None:
 
 
 def skip_recorded(config: RunConfig) -> bool:
-    """Whether this run's results record exists already (then the run is skipped, and this says so)."""
-    from edpc_ray.results import existing_record
+    """Whether this run's results record exists already (then the run is skipped, and this says so); a record
+    made with other settings is a ``ConfigError``."""
+    from edpc_ray.results import check_record_matches, existing_record
 
     path = existing_record(config)
     if path is not None:
+        check_record_matches(config, path)
         print(f"[edpc] skip {config.algorithm} sigma={config.env.noise_rate:g} seed={config.seed}: its record "
               f"exists at {path} (delete it to run again)", flush=True)  # fmt: skip
     return path is not None

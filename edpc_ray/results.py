@@ -47,6 +47,38 @@ def existing_record(config: RunConfig) -> Path | None:
     return path if path is not None and path.is_file() else None
 
 
+SCIENCE_SECTIONS = ("algorithm", "seed", "env", "learner", "evolution", "curriculum")  # what changes the result
+
+
+def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, dict):
+        return {k: v for key, sub in tree.items() for k, v in _flat(sub, f"{prefix}{key}.").items()}
+    return {prefix[:-1]: list(tree) if isinstance(tree, tuple) else tree}
+
+
+def config_differences(config: RunConfig, record: dict[str, Any]) -> list[str]:
+    """Dotted fields (of those that change a result) where ``config`` and the record's config differ."""
+    ours = _flat({k: v for k, v in config.to_dict().items() if k in SCIENCE_SECTIONS})
+    theirs = _flat({k: v for k, v in record.get("config", {}).items() if k in SCIENCE_SECTIONS})
+    return sorted(k for k in ours.keys() | theirs.keys() if ours.get(k) != theirs.get(k))
+
+
+def check_record_matches(config: RunConfig, path: Path) -> dict[str, Any]:
+    """The record at ``path``; ``ConfigError`` when it was made with another schedule or settings (a skip would
+    then keep a result that is not this config's)."""
+    from edpc_ray.config import ConfigError
+
+    record = json.loads(path.read_text())
+    diff = config_differences(config, record)
+    if diff:
+        shown = ", ".join(f"{k}: {_flat(record.get('config', {})).get(k)!r} there" for k in diff[:4])
+        raise ConfigError(
+            f"{path} was made with other settings ({shown}{', ...' if len(diff) > 4 else ''}); "
+            "delete it to run this config, or use another name / results_dir"
+        )
+    return record
+
+
 def git_commit(repo: Path = REPO) -> dict[str, Any] | None:
     """The code's commit and whether the work tree differed from it; None outside a git checkout."""
     try:

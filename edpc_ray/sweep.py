@@ -11,14 +11,13 @@ individuals): an actor beyond the reserved bundles would wait forever.
 from __future__ import annotations
 
 import itertools
-import json
 from pathlib import Path
 from typing import Any
 
 from ray import tune
 
 from edpc_ray.config import ConfigError, RunConfig, config_from_dict, parse_value, without_preset
-from edpc_ray.results import existing_record
+from edpc_ray.results import check_record_matches, existing_record
 from edpc_ray.tracking import resolve_tracking_uri
 
 TRIAL_CPUS = 0.01  # the trial function only waits on the controller
@@ -83,7 +82,7 @@ def run_sweep(
         if record is not None:
             print(f"[edpc] sweep: skip {trial_name(point)}: its record exists at {record}", flush=True)
             configs.remove((tree, point, point_config))
-            test = json.loads(record.read_text())["test"]["reward"]
+            test = check_record_matches(point_config, record)["test"]["reward"]
             skipped.append({"trial": trial_name(point), "test_reward": test, "run_id": f"(record {record.name})"})
     if not configs:
         return sorted(skipped, key=lambda r: r["trial"])

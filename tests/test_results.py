@@ -12,10 +12,17 @@ import math
 import numpy as np
 import pytest
 
-from edpc_ray.config import load_config
+from edpc_ray.config import ConfigError, load_config
 from edpc_ray.controller import CURVE_POINTS, compress_curve
 from edpc_ray.report import PAPER_TABLE_I, mean_stderr, moving_average, render_report, table_i, table_ii
-from edpc_ray.results import build_record, existing_record, load_records, record_name, write_json_atomic
+from edpc_ray.results import (
+    build_record,
+    config_differences,
+    existing_record,
+    load_records,
+    record_name,
+    write_json_atomic,
+)
 from tests.conftest import SMOKE, smoke_config
 
 TABLE = {  # (algorithm, sigma, N) -> test reward per seed
@@ -162,13 +169,19 @@ def test_mean_stderr_moving_average_and_curve_compression():
 def test_sweep_skips_points_whose_record_exists(records_dir, capsys):
     from edpc_ray.sweep import run_sweep
 
-    config = load_config(SMOKE, [f"results_dir={records_dir.parent}", "name=repro",
-                                 "curriculum.stage_agents=[3, 6]", "env.noise_rate=3"])  # fmt: skip
+    sets = [f"results_dir={records_dir.parent}", "name=repro", "curriculum.stage_agents=[3, 6]", "env.noise_rate=3"]
+    config = load_config(SMOKE, [*sets, "curriculum.stage_episodes=[64, 64]"])  # as the records were made
     out = run_sweep(config, {"algorithm": ["edpc", "epc"]}, seeds=2)  # every point recorded: no trial starts
     assert [r["trial"] for r in out] == ["algorithm=edpc,seed=0", "algorithm=edpc,seed=1",
                                          "algorithm=epc,seed=0", "algorithm=epc,seed=1"]  # fmt: skip
     assert [r["test_reward"] for r in out] == [40.0, 44.0, 10.0, 20.0]
     assert capsys.readouterr().out.count("its record exists") == 4
+    other = load_config(SMOKE, [*sets, "curriculum.stage_episodes=[640, 640]"])  # another schedule: not its result
+    with pytest.raises(ConfigError, match=r"edpc-sigma3-N6-seed0.json was made with other settings \(curriculum"):
+        run_sweep(other, {"algorithm": ["edpc"]}, seeds=1)
+    assert config_differences(other, json.loads((records_dir / "edpc-sigma3-N6-seed0.json").read_text())) == [
+        "curriculum.stage_episodes"
+    ]
 
 
 @pytest.mark.ray
