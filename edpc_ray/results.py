@@ -152,13 +152,30 @@ def build_record(config: RunConfig, summary: dict[str, Any], commit: dict[str, A
     return _finite(record)
 
 
+def _is_leaf(value: Any) -> bool:
+    return value is None or isinstance(value, bool | int | float | str)
+
+
+def dumps(data: Any, indent: str = "") -> str:
+    """JSON with one key per line, but a list of numbers (or of lists of numbers: a curve) on one line, so that a
+    record stays small and readable (~200 lines). Deterministic; strict JSON (no NaN)."""
+    if isinstance(data, list) and all(_is_leaf(v) or (isinstance(v, list) and all(map(_is_leaf, v))) for v in data):
+        return json.dumps(data, separators=(", ", ": "), allow_nan=False)
+    inner = indent + " "
+    if isinstance(data, dict) and data:
+        items = [f"{inner}{json.dumps(str(k))}: {dumps(v, inner)}" for k, v in data.items()]
+        return "{\n" + ",\n".join(items) + "\n" + indent + "}"
+    if isinstance(data, list):
+        return "[\n" + ",\n".join(inner + dumps(v, inner) for v in data) + "\n" + indent + "]"
+    return json.dumps(data, allow_nan=False)
+
+
 def write_json_atomic(path: Path, data: dict[str, Any]) -> Path:
     """Write ``data`` to ``path`` so that a reader sees the old file or the whole new one, never a part."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with open(tmp, "w") as f:
-        json.dump(data, f, indent=1, allow_nan=False)
-        f.write("\n")
+        f.write(dumps(data) + "\n")
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
