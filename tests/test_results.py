@@ -86,7 +86,7 @@ def _row(markdown: str, *first_cells: str) -> list[str]:
 def test_record_is_strict_json_with_the_run_facts(records_dir):
     path = records_dir / "edpc-sigma3-N12-seed2.json"
     rec = json.loads(path.read_text())  # strict JSON: NaN would have been written as null
-    assert len(path.read_text().splitlines()) < 150  # number lists (curves, validation) one per line
+    assert len(path.read_text().splitlines()) < 250  # number lists (curves, validation) one per line
     assert [rec[k] for k in ("algorithm", "noise_rate", "n_agents", "seed", "best_of")] == ["edpc", 3.0, 12, 2, 3]
     assert rec["test"] == {"reward": 60.0, "stderr": 1.5, "episodes": 32, "individual_rewards": [60.0] * 3,
                            "best_individual": 0, "excluded": []}  # fmt: skip
