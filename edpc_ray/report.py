@@ -178,9 +178,20 @@ def moving_average(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)
 
 
+def smooth_run(x: np.ndarray, y: np.ndarray, bounds: list[int], window: float) -> np.ndarray:
+    """The moving average of one run's curve, restarted at every stage boundary (a child's first episodes are
+    not averaged with its parents' last ones)."""
+    stage = np.searchsorted(np.asarray(bounds, dtype=np.float64), x, side="left")
+    out = np.empty_like(y)
+    for s in np.unique(stage):
+        idx = stage == s
+        out[idx] = moving_average(x[idx], y[idx], window)
+    return out
+
+
 def plot_fig3(records: list[dict[str, Any]], n_agents: int, path: Path, window: float = 1000) -> Path:
     """Fig. 3 for one final N: one panel per sigma, one line per algorithm (mean over seeds of the moving
-    average of the noise-free training reward), band: one standard deviation over seeds."""
+    average, within each stage, of the noise-free training reward), band: one standard deviation over seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -198,7 +209,7 @@ def plot_fig3(records: list[dict[str, Any]], n_agents: int, path: Path, window: 
             if not runs:
                 continue
             grid = runs[0][0]
-            smooth = np.array([np.interp(grid, x, moving_average(x, y, window)) for x, y, _ in runs])
+            smooth = np.array([np.interp(grid, x, smooth_run(x, y, b, window)) for x, y, b in runs])
             mean, std = smooth.mean(0), smooth.std(0)
             ax.plot(grid, mean, color=colors.get(a, "k"), lw=1.4, label=f"{a} ({len(runs)} seeds)")
             ax.fill_between(grid, mean - std, mean + std, color=colors.get(a, "k"), alpha=0.2, lw=0)
@@ -208,7 +219,7 @@ def plot_fig3(records: list[dict[str, Any]], n_agents: int, path: Path, window: 
                     ax.axvline(b, color="0.5", lw=0.8, ls=":")
         ax.set(title=f"σ = {s:g}, N = {n_agents}", xlabel="training episodes (per individual)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="best")
     axes[0][0].set_ylabel(f"noise-free training reward\n(moving average, {window:g} episodes)")
     fig.tight_layout()
     fig.savefig(path, dpi=100, metadata={"Software": None})
@@ -255,8 +266,8 @@ def render_markdown(records: list[dict[str, Any]], figures: list[str]) -> str:
         fraction_table(records),
         "## Fig. 3: learning curves\n",
         "Noise-free reward of the training episodes (mean over a run's individuals; exploration on) against"
-        " episodes per individual, moving average; band: ± one standard deviation over seeds; dotted: stage"
-        " boundaries.\n",
+        " episodes per individual, moving average within each stage; band: ± one standard deviation over seeds;"
+        " dotted: stage boundaries.\n",
         *(f"![Fig. 3, N = {f.split('_N')[1].split('.')[0]}]({f})\n" for f in figures),
         "## Runs\n",
         f"{len(records)} records; {_commits(records)}.\n",

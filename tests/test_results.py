@@ -14,7 +14,15 @@ import pytest
 
 from edpc_ray.config import ConfigError, load_config
 from edpc_ray.controller import CURVE_POINTS, compress_curve
-from edpc_ray.report import PAPER_TABLE_I, mean_stderr, moving_average, render_report, table_i, table_ii
+from edpc_ray.report import (
+    PAPER_TABLE_I,
+    mean_stderr,
+    moving_average,
+    render_report,
+    smooth_run,
+    table_i,
+    table_ii,
+)
 from edpc_ray.results import (
     build_record,
     config_differences,
@@ -160,6 +168,8 @@ def test_mean_stderr_moving_average_and_curve_compression():
     assert math.isnan(mean_stderr([4.0])[1])
     x = np.array([10.0, 20.0, 30.0, 40.0])
     assert moving_average(x, np.array([1.0, 2.0, 3.0, 4.0]), 20).tolist() == [1.0, 1.5, 2.5, 3.5]
+    x, y = np.array([10.0, 20.0, 30.0, 40.0]), np.array([1.0, 2.0, 30.0, 40.0])
+    assert smooth_run(x, y, [20], window=100).tolist() == [1.0, 1.5, 30.0, 35.0]  # restarts after the stage at 20
     points = [(16 * (i + 1), float(i), float(2 * i)) for i in range(1000)]
     curve = compress_curve(points)
     assert len(curve) == CURVE_POINTS
