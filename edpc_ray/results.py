@@ -71,7 +71,8 @@ def check_record_matches(config: RunConfig, path: Path) -> dict[str, Any]:
     record = json.loads(path.read_text())
     diff = config_differences(config, record)
     if diff:
-        shown = ", ".join(f"{k}: {_flat(record.get('config', {})).get(k)!r} there" for k in diff[:4])
+        ours, theirs = _flat(config.to_dict()), _flat(record.get("config", {}))
+        shown = ", ".join(f"{k}: {ours.get(k)!r} here, {theirs.get(k)!r} there" for k in diff[:4])
         raise ConfigError(
             f"{path} was made with other settings ({shown}{', ...' if len(diff) > 4 else ''}); "
             "delete it to run this config, or use another name / results_dir"
@@ -157,10 +158,16 @@ def _is_leaf(value: Any) -> bool:
 
 
 def dumps(data: Any, indent: str = "") -> str:
-    """JSON with one key per line, but a list of numbers (or of lists of numbers: a curve) on one line, so that a
-    record stays small and readable (~200 lines). Deterministic; strict JSON (no NaN)."""
+    """JSON with one key per line, but a list of numbers (or of lists of numbers: a curve) and a short flat dict on
+    one line, so that a record stays small and readable. Deterministic; strict JSON (no NaN)."""
     if isinstance(data, list) and all(_is_leaf(v) or (isinstance(v, list) and all(map(_is_leaf, v))) for v in data):
         return json.dumps(data, separators=(", ", ": "), allow_nan=False)
+    if isinstance(data, dict) and all(
+        _is_leaf(v) or (isinstance(v, list) and all(map(_is_leaf, v))) for v in data.values()
+    ):
+        line = json.dumps(data, separators=(", ", ": "), allow_nan=False)
+        if len(line) <= 100:  # a lineage origin, a mutation: one line
+            return line
     inner = indent + " "
     if isinstance(data, dict) and data:
         items = [f"{inner}{json.dumps(str(k))}: {dumps(v, inner)}" for k, v in data.items()]

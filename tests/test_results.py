@@ -188,8 +188,9 @@ def test_sweep_skips_points_whose_record_exists(records_dir, capsys):
     assert [r["test_reward"] for r in out] == [40.0, 44.0, 10.0, 20.0]
     assert capsys.readouterr().out.count("its record exists") == 4
     other = load_config(SMOKE, [*sets, "curriculum.stage_episodes=[640, 640]"])  # another schedule: not its result
-    with pytest.raises(ConfigError, match=r"edpc-sigma3-N6-seed0.json was made with other settings \(curriculum"):
+    with pytest.raises(ConfigError, match=r"edpc-sigma3-N6-seed0.json was made with other settings") as err:
         run_sweep(other, {"algorithm": ["edpc"]}, seeds=1)
+    assert "curriculum.stage_episodes: [640, 640] here, [64, 64] there" in str(err.value)
     assert config_differences(other, json.loads((records_dir / "edpc-sigma3-N6-seed0.json").read_text())) == [
         "curriculum.stage_episodes"
     ]
