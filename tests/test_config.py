@@ -43,6 +43,8 @@ def test_paper_settings():
         (["algorithm=maddpg", "curriculum.enabled=true"], "MLP networks that exist only for a fixed N"),
         (["evolution.top_n=4", "algorithm=epc"], "evolution.top_n (4) must be <= evolution.population_size"),
         (["individual.device=tpu"], "individual.device must be"),
+        (["evolution.pairing=random"], "evolution.pairing must be one of with_replacement, distinct"),
+        (["evolution.pairing=distinct", "evolution.top_n=1"], "evolution.pairing=distinct needs evolution.top_n >= 2"),
         (["nokey"], "--set expects key=value"),
     ],
 )
@@ -69,7 +71,7 @@ def test_flat_params_are_dotted_and_complete():
     flat = load_config(None).flat()
     assert flat["env.noise_rate"] == 0.0 and flat["curriculum.stage_agents"] == [3, 6, 12]
     assert all("." in k for k in flat if k not in {"name", "algorithm", "seed", "tracking_uri", "storage_path",
-                                                     "progress_every_s"})  # fmt: skip
+                                                     "results_dir", "progress_every_s"})  # fmt: skip
 
 
 def test_baselines_train_one_system_per_seed_unless_asked():
