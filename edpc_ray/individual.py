@@ -95,6 +95,10 @@ class Individual:
         return self.learner.agent_state(k)
 
     def load_agents(self, agents: list[AgentWeights]) -> None:
+        """Replace the set's agents; every value must be a finite floating-point tensor (nothing loads otherwise)."""
+        for i, agent in enumerate(agents):
+            for key, value in agent.items():
+                _check_weight(i, key, value)
         self.learner.load_agent_states(agents)
 
     def train(self, episodes: int) -> TrainReport:
@@ -213,3 +217,14 @@ class Individual:
         self.replay.generator.set_state(g["replay"])
         self.envs._world_rng.set_state(g["world"])
         self.envs._noise_rng.set_state(g["noise"])
+
+
+def _check_weight(agent: int, key: str, value: object) -> None:
+    """A weight a set may load: a torch tensor of a real floating dtype with only finite entries."""
+    if not isinstance(value, Tensor):
+        raise ValueError(f"agent {agent}: {key} must be a torch tensor, got {type(value).__name__}")
+    if not value.is_floating_point():  # bool, int and complex dtypes would be cast silently
+        raise ValueError(f"agent {agent}: {key} must be a floating-point tensor, got dtype {value.dtype}")
+    bad = int((~torch.isfinite(value)).sum())
+    if bad:
+        raise ValueError(f"agent {agent}: {key} has {bad} non-finite entries (NaN or inf) of {value.numel()}")

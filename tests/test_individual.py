@@ -116,3 +116,26 @@ def test_reference_policies_validate() -> None:
     random, scripted = ind.validate(32, "true", "random"), ind.validate(32, "true", "scripted")
     assert random.shape == scripted.shape == (3,)
     assert scripted.mean() > random.mean() + 50
+
+
+@pytest.mark.parametrize(
+    ("bad", "message"),
+    [
+        (lambda v: v.clone().fill_(float("nan")), "non-finite"),
+        (lambda v: v.clone().fill_(float("inf")), "non-finite"),
+        (lambda v: v.to(torch.bool), "torch.bool"),
+        (lambda v: v.to(torch.int64), "torch.int64"),
+        (lambda v: v.to(torch.complex64), "torch.complex64"),
+        (lambda v: v.numpy(), "ndarray"),
+    ],
+    ids=["nan", "inf", "bool", "int", "complex", "numpy"],
+)
+def test_load_agents_requires_finite_floating_tensors(bad, message) -> None:
+    ind = _individual(3)
+    agents = [ind.agent_weights(k) for k in range(3)]
+    key = sorted(agents[1])[0]
+    before = ind.agent_weights(1)[key].clone()
+    agents[1] = {**agents[1], key: bad(agents[1][key])}
+    with pytest.raises(ValueError, match=rf"agent 1: {key} .*{message}"):
+        ind.load_agents(agents)
+    assert torch.equal(ind.agent_weights(1)[key], before)  # nothing was loaded
