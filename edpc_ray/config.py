@@ -255,7 +255,20 @@ def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that reads 1e-3 and 3e4 as floats (YAML 1.1 wants a dot and a signed exponent)."""
+    """SafeLoader that reads 1e-3 and 3e4 as floats (YAML 1.1 wants a dot and a signed exponent).
+
+    It refuses explicit tags (``!!python/object``, ``!!binary``, ``!custom``): a config holds plain values only.
+    """
+
+    def compose_node(self, parent: yaml.Node | None, index: object) -> yaml.Node | None:
+        event = self.peek_event()
+        tag = getattr(event, "tag", None)  # None unless the text names a tag (aliases have none)
+        if tag is not None:
+            shown = tag.replace("tag:yaml.org,2002:", "!!", 1)
+            raise yaml.composer.ComposerError(
+                problem=f"YAML tag {shown} is not allowed: a config holds plain values", problem_mark=event.start_mark
+            )
+        return super().compose_node(parent, index)
 
 
 _Loader.add_implicit_resolver(
@@ -265,20 +278,71 @@ _Loader.add_implicit_resolver(
     ),
     list("-+0123456789."),
 )
+_MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
-def _safe_load(text: str) -> Any:
-    """``yaml.safe_load`` with the float resolver above (what ``yaml.load`` does, with our SafeLoader)."""
+def _check_unique_keys(node: yaml.Node, path: str = "", seen: set[int] | None = None, lines: bool = True) -> None:
+    """Refuse a mapping that names a key twice (YAML would let the later one win silently)."""
+    seen = set() if seen is None else seen
+    if id(node) in seen:  # an alias: already checked
+        return
+    seen.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        first: dict[tuple[str, str], int] = {}
+        for key, value in node.value:
+            name = key.value if isinstance(key, yaml.ScalarNode) else f"<{key.id}>"
+            dotted = f"{path}.{name}" if path else name
+            if isinstance(key, yaml.ScalarNode) and key.tag != _MERGE_TAG:
+                if (key.tag, name) in first:
+                    before = f" (first at line {first[key.tag, name] + 1})" if lines else ""
+                    raise yaml.composer.ComposerError(
+                        problem=f"duplicate key {dotted}{before}", problem_mark=key.start_mark
+                    )
+                first[key.tag, name] = key.start_mark.line
+            _check_unique_keys(value, dotted, seen, lines)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _check_unique_keys(item, f"{path}[{i}]", seen, lines)
+
+
+def _yaml_message(err: yaml.YAMLError, source: str, lines: bool) -> str:
+    """``source, line L, column C: what`` from a PyYAML error (its own text names an anonymous string)."""
+    if not isinstance(err, yaml.MarkedYAMLError) or err.problem_mark is None:
+        return f"{source}: {err}"
+    mark = err.problem_mark
+    what = err.problem or "invalid YAML"
+    if err.context:
+        started = err.context_mark
+        where = f" (from line {started.line + 1}, column {started.column + 1})" if lines and started else ""
+        what = f"{err.context}{where}: {what}"
+    at = f", line {mark.line + 1}, column {mark.column + 1}" if lines else ""
+    return f"{source}{at}: {what}"
+
+
+def _safe_load(text: str, source: str = "<string>", lines: bool = True) -> Any:
+    """``yaml.safe_load`` with the float resolver above, no tags and no duplicate keys.
+
+    Raises ConfigError naming ``source`` (a file, or a ``--set`` item) and, with ``lines``, the line and column.
+    """
     loader = _Loader(text)
     try:
-        return loader.get_single_data()
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_unique_keys(node, lines=lines)
+        return loader.construct_document(node)
+    except yaml.YAMLError as err:
+        raise ConfigError(_yaml_message(err, source, lines)) from None
     finally:
         loader.dispose()
 
 
-def parse_value(text: str) -> Any:
-    """A ``--set`` value: YAML scalar or flow list (``3``, ``1e-3``, ``true``, ``[3, 6]``, ``cuda``)."""
-    return _safe_load(text)
+def parse_value(text: str, where: str | None = None) -> Any:
+    """A ``--set`` value: YAML scalar or flow list (``3``, ``1e-3``, ``true``, ``[3, 6]``, ``cuda``).
+
+    ``where`` names the value in errors (``--set learner.hidden=[8``); the default is the text itself.
+    """
+    return _safe_load(text, where or f"value {text!r}", lines=False)
 
 
 def _set_dotted(tree: dict[str, Any], path: str, value: Any) -> None:
@@ -342,6 +406,9 @@ def _coerce(path: str, value: Any, hint: Any) -> Any:
 def _build(cls: type, values: dict[str, Any], prefix: str = "") -> Any:
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
+    odd = [k for k in values if not isinstance(k, str)]
+    if odd:
+        _fail(f"{prefix or 'the top level'}: keys must be names, got {odd[0]!r}")
     unknown = sorted(set(values) - names)
     if unknown:
         where = prefix or "the top level"
@@ -363,7 +430,7 @@ def config_from_dict(tree: dict[str, Any], overrides: dict[str, Any] | None = No
     for path, value in (overrides or {}).items():
         _set_dotted(tree, path, value)
     algorithm = tree.get("algorithm", RunConfig.algorithm)
-    if algorithm not in ALGORITHMS:
+    if not isinstance(algorithm, str) or algorithm not in ALGORITHMS:
         _choice("algorithm", algorithm, tuple(ALGORITHMS))
     for path, value in ALGORITHMS[algorithm].items():
         if not _has_dotted(tree, path):
@@ -386,7 +453,13 @@ def load_config(
         path = Path(path)
         if not path.is_file():
             _fail(f"config file {path} does not exist")
-        tree = _safe_load(path.read_text()) or {}
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as err:
+            _fail(f"{path}: not UTF-8 text (byte {err.start + 1}: {err.reason})")
+        except OSError as err:
+            _fail(f"config file {path} cannot be read: {err.strerror or err}")
+        tree = _safe_load(text, str(path)) or {}
         if not isinstance(tree, dict):
             _fail(f"{path} must hold a mapping at the top level")
     if isinstance(overrides, list):
@@ -395,6 +468,6 @@ def load_config(
             key, sep, text = item.partition("=")
             if not sep or not key:
                 _fail(f"--set expects key=value, got {item!r}")
-            parsed[key.strip()] = parse_value(text)
+            parsed[key.strip()] = parse_value(text, f"--set {item}")
         overrides = parsed
     return config_from_dict(tree, overrides)

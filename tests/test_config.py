@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -70,3 +71,70 @@ def test_flat_params_are_dotted_and_complete():
     assert flat["env.noise_rate"] == 0.0 and flat["curriculum.stage_agents"] == [3, 6, 12]
     assert all("." in k for k in flat if k not in {"name", "algorithm", "seed", "tracking_uri", "storage_path",
                                                      "progress_every_s"})  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("seed: 1\nseed: 2\n", "duplicate key seed"),
+        ("learner:\n  hidden: 8\n  hidden: 16\n", "duplicate key learner.hidden"),
+        ("learner:\n  hidden: 8\nenv:\n  n_agents: 3\nlearner:\n  batch_size: 4\n", "duplicate key learner "),
+        ("curriculum: {stage_agents: [3], stage_agents: [6]}\n", "duplicate key curriculum.stage_agents"),
+    ],
+    ids=["top", "nested", "section", "flow"],
+)
+def test_duplicate_yaml_keys_are_refused_with_path_and_file(tmp_path, text, message):
+    path = tmp_path / "dup.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=rf"{path}.*line \d+.*{message}"):
+        load_config(path)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("learner:\n  hidden: [8\n", "line 2"),
+        ("learner: {hidden: 8\n", "line 2"),
+        ("seed: 1\n  bad indent: 2\n", "line 2"),
+        ("seed: !!python/object:os.system ls\n", "line 1.*tag"),
+        ("seed: !!python/name:os.system\n", "line 1.*tag"),
+        ("name: !custom x\n", "line 1.*tag"),
+        ("learner: !!binary aGVsbG8=\n", "line 1.*tag"),
+        ("\tseed: 1\n", "line 1"),
+    ],
+    ids=["list", "flow", "indent", "python-object", "python-name", "custom-tag", "binary", "tab"],
+)
+def test_malformed_yaml_and_tags_name_the_file_and_line(tmp_path, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=rf"{path}.*{message}"):
+        load_config(path)
+
+
+def test_non_utf8_yaml_names_the_file(tmp_path):
+    path = tmp_path / "latin1.yaml"
+    path.write_bytes("name: caf\xe9\n".encode("latin-1"))
+    with pytest.raises(ConfigError, match=rf"{path}"):
+        load_config(path)
+
+
+@pytest.mark.parametrize(
+    "item",
+    ["learner.hidden=[8", "name=a: b: c", "seed=!!python/object:os.system", "learner.hidden={a: 1, a: 2}", "seed=@x",
+     "name=`x", "seed=!!binary aGk="],
+)  # fmt: skip
+def test_bad_set_values_name_the_item(item):
+    with pytest.raises(ConfigError, match=rf"--set {re.escape(item)}"):
+        load_config(None, [item])
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [("1: 2\nseed: 3\n", "keys must be names"), ("learner:\n  null: 1\n  hidden: 8\n", "learner: keys must be names"),
+     ("algorithm: [edpc]\n", "algorithm must be one of")],
+)  # fmt: skip
+def test_odd_keys_and_values_fail_as_config_errors(tmp_path, text, message):
+    path = tmp_path / "odd.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        load_config(path)
