@@ -201,3 +201,14 @@ def test_demo_writes_a_png(tmp_path, capsys: pytest.CaptureFixture[str]) -> None
     assert out.stat().st_size > 1000
     line = capsys.readouterr().out.splitlines()[-1]
     assert "mean true episode reward" in line and "env-steps/s" in line
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.5, 2.0])
+def test_continuous_action_outside_the_box_is_refused(value: float) -> None:
+    env = food_collection_v0.parallel_env(n_agents=2)
+    env.reset(seed=0)
+    bad = np.zeros(5, np.float32)
+    bad[1] = value
+    with pytest.raises(ValueError, match=r"action of agent_1 must lie in its action space Box\(0\.0, 1\.0"):
+        env.step({"agent_0": np.ones(5, np.float32), "agent_1": bad})
+    assert env.agents == ["agent_0", "agent_1"]  # the refused step did not advance the game

@@ -140,6 +140,9 @@ class FoodCollectionParallelEnv(ParallelEnv):
             raise ValueError(f"action of {agent} must have shape ({N_ACTIONS},), got {vector.shape}")
         if not np.isfinite(vector).all():
             raise ValueError(f"action of {agent} must be finite, got {vector}")
+        space = self.action_space(agent)
+        if not space.contains(vector):  # the core would take any force; the API promises Box(0, 1)
+            raise ValueError(f"action of {agent} must lie in its action space {space}, got {vector}")
         return vector
 
     def _split_obs(self, obs: Any) -> dict[str, np.ndarray]:
