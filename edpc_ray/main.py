@@ -49,6 +49,23 @@ def check_resources(config: RunConfig) -> None:
         raise ConfigError("individual.device is cuda but the Ray cluster has no GPU")
 
 
+def check_replay_memory(config: RunConfig) -> None:
+    """Fail before Ray starts when the individuals' replays cannot fit this machine's free memory.
+
+    Checked for a local Ray on the CPU, where all K individuals share this machine; on a cluster or a GPU each
+    individual's ``Replay`` checks its own node's memory before it allocates.
+    """
+    from edpc_ray.replay import check_memory, replay_nbytes
+
+    if os.environ.get("RAY_ADDRESS") or config.individual.device != "cpu":
+        return
+    cap, k = config.learner.replay_capacity, config.evolution.population_size
+    n = max(n for n, _ in config.curriculum.stages)
+    per = max(replay_nbytes(cap, m, config.env.with_agents(m).foods) for m, _ in config.curriculum.stages)
+    what = f"learner.replay_capacity={cap:,} for {k} individuals (evolution.population_size) of up to {n} agents"
+    check_memory(k * per, what)
+
+
 def run_training(
     config: RunConfig, *, resume: str | None = None, run_dir: str | None = None
 ) -> dict[str, Any]:
@@ -102,6 +119,7 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     config = _config_of_run(args) if args.resume and not args.config else load_config(args.config, args.set)
+    check_replay_memory(config)
     started = _init_ray()
     try:
         print_summary(run_training(config, resume=args.resume))
@@ -131,6 +149,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, args.set)
     grid = parse_grid(args.grid)
+    check_replay_memory(config)
     started = _init_ray()
     try:
         results = run_sweep(config, grid, seeds=args.seeds, overrides=args.set)

@@ -7,12 +7,50 @@ games use when acting.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
+from edpc_ray.config import ConfigError
 from edpc_ray.envs.food_collection import N_ACTIONS, EntityObs, GameState, observe
+
+DTYPE = torch.float32  # every buffer
+
+
+def transition_layout(n_agents: int, n_foods: int) -> dict[str, tuple[int, ...]]:
+    """Shape of one stored transition per buffer (what ``Replay`` allocates, ``capacity`` rows each)."""
+    return {
+        "pos": (n_agents, 2), "vel": (n_agents, 2), "next_pos": (n_agents, 2), "next_vel": (n_agents, 2),
+        "food": (n_foods, 2), "actions": (n_agents, N_ACTIONS), "reward": (n_agents,),
+    }  # fmt: skip
+
+
+def replay_nbytes(capacity: int, n_agents: int, n_foods: int) -> int:
+    """Bytes a replay of ``capacity`` transitions allocates."""
+    floats = sum(math.prod(shape) for shape in transition_layout(n_agents, n_foods).values())
+    return capacity * floats * DTYPE.itemsize
+
+
+def available_bytes(device: torch.device | str = "cpu") -> int:
+    """Memory free for new allocations: psutil's ``available`` on the host, the CUDA driver's free bytes on a GPU."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return int(torch.cuda.mem_get_info(device)[0])
+    import psutil
+
+    return int(psutil.virtual_memory().available)
+
+
+def check_memory(needed: int, what: str, device: torch.device | str = "cpu") -> None:
+    """Refuse ``needed`` bytes that do not fit the memory available now (a clear error, not the allocator's)."""
+    available = available_bytes(device)
+    if needed > available:
+        raise ConfigError(
+            f"{what} needs {needed:,} bytes ({needed / 2**30:.1f} GiB) of {torch.device(device).type} memory, "
+            f"but {available:,} bytes ({available / 2**30:.1f} GiB) are available; lower learner.replay_capacity"
+        )
 
 
 class Batch(NamedTuple):
@@ -31,14 +69,17 @@ class Replay:
         if capacity < 1:
             raise ValueError(f"learner.replay_capacity must be >= 1, got {capacity}")
         self.capacity, self.generator, self.device = capacity, generator, device
-
-        def buf(*shape: int) -> Tensor:  # uninitialised: rows are read only once written (sample < size)
-            return torch.empty(capacity, *shape, device=device)
-
-        self.pos, self.vel, self.next_pos, self.next_vel = (buf(n_agents, 2) for _ in range(4))
-        self.food = buf(n_foods, 2)
-        self.actions = buf(n_agents, N_ACTIONS)
-        self.reward = buf(n_agents)
+        check_memory(
+            replay_nbytes(capacity, n_agents, n_foods),
+            f"learner.replay_capacity={capacity:,} (a replay of {n_agents} agents and {n_foods} foods)",
+            device,
+        )
+        # uninitialised: rows are read only once written (sample < size)
+        layout = transition_layout(n_agents, n_foods)
+        self.pos, self.vel, self.next_pos, self.next_vel, self.food, self.actions, self.reward = (
+            torch.empty(capacity, *layout[name], dtype=DTYPE, device=device)
+            for name in ("pos", "vel", "next_pos", "next_vel", "food", "actions", "reward")
+        )
         self.size = 0
         self._next = 0
 
