@@ -435,6 +435,9 @@ def config_from_dict(tree: dict[str, Any], overrides: dict[str, Any] | None = No
     for path, value in ALGORITHMS[algorithm].items():
         if not _has_dotted(tree, path):
             _set_dotted(tree, path, value)
+    name = tree.get("name", RunConfig.name)
+    if isinstance(name, str) and name.strip(".") == "":  # '.' or '..': the experiment folder would escape
+        _fail(f"name must not be {name!r}: it names the run folder below storage_path")
     return _build(RunConfig, tree)
 
 
@@ -463,11 +466,16 @@ def load_config(
         if not isinstance(tree, dict):
             _fail(f"{path} must hold a mapping at the top level")
     if isinstance(overrides, list):
-        parsed: dict[str, Any] = {}
-        for item in overrides:
-            key, sep, text = item.partition("=")
-            if not sep or not key:
-                _fail(f"--set expects key=value, got {item!r}")
-            parsed[key.strip()] = parse_value(text, f"--set {item}")
-        overrides = parsed
+        overrides = parse_overrides(overrides)
     return config_from_dict(tree, overrides)
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``--set key=value`` items -> {dotted path: value}; a later item for the same path wins."""
+    parsed: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            _fail(f"--set expects key=value, got {item!r}")
+        parsed[key.strip()] = parse_value(text, f"--set {item}")
+    return parsed

@@ -11,12 +11,16 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from edpc_ray.config import ConfigError, RunConfig, load_config
+from edpc_ray.storage import Storage, StorageError
+
+RUN_ID = re.compile(r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]*")  # one folder name below storage_path/name
 
 
 def _init_ray(num_cpus: int | None = None) -> bool:
@@ -66,6 +70,44 @@ def check_replay_memory(config: RunConfig) -> None:
     check_memory(k * per, what)
 
 
+def check_run_id(resume: str) -> None:
+    """``--resume`` names one run folder: not empty, no path separators, not '.' or '..'."""
+    if not RUN_ID.fullmatch(resume) or resume.strip(".") == "":
+        raise ConfigError(
+            f"--resume needs the id of a run (its folder under storage_path/name: letters, digits, '_', '-', '.'), "
+            f"got {resume!r}"
+        )
+
+
+def resume_point(config: RunConfig, resume: str) -> tuple[Storage, str]:
+    """The folder and MLflow run id of the run ``--resume`` names, its ``controller.json`` checked."""
+    check_run_id(resume)
+    storage = Storage(config.storage_path).child(config.name, resume)
+    where = storage.uri_of("controller.json")
+    if not storage.exists("controller.json"):
+        raise ConfigError(f"--resume {resume}: no checkpoint at {where} (set name= and storage_path= of the run)")
+    record = storage.load_json("controller.json")
+    problem = _record_problem(record, len(config.curriculum.stages))
+    if problem:
+        raise StorageError(f"{where}: not a controller record: {problem}")
+    return storage, record["run_id"]
+
+
+def _record_problem(record: Any, n_stages: int) -> str | None:
+    """What is wrong with a ``controller.json`` record (None if it is one a run can resume from)."""
+    if not isinstance(record, dict):
+        return f"expected a JSON object, got {type(record).__name__}"
+    if not isinstance(record.get("run_id"), str) or not RUN_ID.fullmatch(record["run_id"]):
+        return f"run_id must be the run's id, got {record.get('run_id')!r}"
+    for key in ("lineage", "validation"):
+        if not isinstance(record.get(key), list):
+            return f"{key} must be a list, got {record.get(key)!r}"
+    done = record.get("finished_stages")
+    if not isinstance(done, list) or done != list(range(len(done))) or len(done) > n_stages:
+        return f"finished_stages must be [0, 1, ...] for at most {n_stages} stages, got {done!r}"
+    return None
+
+
 def run_training(
     config: RunConfig, *, resume: str | None = None, run_dir: str | None = None
 ) -> dict[str, Any]:
@@ -73,17 +115,13 @@ def run_training(
     import ray
 
     from edpc_ray.actors import EDPCController
-    from edpc_ray.storage import Storage
     from edpc_ray.tracking import finish_run, resolve_tracking_uri, start_run
 
     check_resources(config)
     tracking_uri = resolve_tracking_uri(config.tracking_uri)
     root = Storage(config.storage_path).child(config.name)
-    if resume:
-        storage = root.child(resume)
-        if not storage.exists("controller.json"):
-            raise ConfigError(f"--resume {resume}: no checkpoint at {storage.uri}/controller.json")
-        run_id = storage.load_json("controller.json")["run_id"]
+    if resume is not None:  # "" is refused, not taken for "no resume"
+        storage, run_id = resume_point(config, resume)
     else:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         run_name = f"{config.algorithm}-sigma{config.env.noise_rate:g}-seed{config.seed}-{stamp}"
@@ -93,7 +131,7 @@ def run_training(
     print(f"[edpc] run {run_id}: checkpoints in {storage.uri}; MLflow at {tracking_uri}", flush=True)
     controller = EDPCController.remote(config.to_dict(), storage.uri, run_id, tracking_uri)
     try:
-        summary = ray.get(controller.run.remote(resume=bool(resume)))
+        summary = ray.get(controller.run.remote(resume=resume is not None))
     except BaseException:
         finish_run(tracking_uri, run_id, "FAILED")
         raise
@@ -118,7 +156,11 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    if args.resume is not None:
+        check_run_id(args.resume)
     config = _config_of_run(args) if args.resume and not args.config else load_config(args.config, args.set)
+    if args.resume is not None:
+        resume_point(config, args.resume)  # a missing or corrupt controller.json fails here, before Ray starts
     check_replay_memory(config)
     started = _init_ray()
     try:
@@ -133,15 +175,24 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _config_of_run(args: argparse.Namespace) -> RunConfig:
     """The config a run was started with (found by ``name`` and ``storage_path``), with --set on top."""
-    from edpc_ray.config import RunConfig, config_from_dict, parse_value
-    from edpc_ray.storage import Storage
+    from edpc_ray.config import config_from_dict, parse_overrides
 
-    sets = dict(item.partition("=")[::2] for item in args.set)
+    sets = parse_overrides(args.set)
     name, root = sets.get("name", RunConfig.name), sets.get("storage_path", RunConfig.storage_path)
-    storage = Storage(str(parse_value(root))).child(str(parse_value(name)), args.resume)
+    if not isinstance(name, str) or name.strip(".") == "" or not isinstance(root, str):
+        raise ConfigError(f"--resume {args.resume}: name= and storage_path= must be strings, got {name!r}, {root!r}")
+    storage = Storage(root).child(name, args.resume)
     if not storage.exists("config.json"):
         raise ConfigError(f"--resume {args.resume}: no run at {storage.uri} (set name= and storage_path= of the run)")
-    return config_from_dict(storage.load_json("config.json"), {k: parse_value(v) for k, v in sets.items()})
+    tree = storage.load_json("config.json")
+    where = storage.uri_of("config.json")
+    if not isinstance(tree, dict):
+        raise StorageError(f"{where}: expected the run's config (a JSON object), got {type(tree).__name__}")
+    try:
+        config_from_dict(tree)
+    except ConfigError as err:
+        raise ConfigError(f"{where}: {err}") from None
+    return config_from_dict(tree, sets)
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -224,7 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cli(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "train" and not args.config and not args.resume:
+    if args.command == "train" and not args.config and args.resume is None:
         args.config = str(Path(__file__).resolve().parent.parent / "configs" / "quickstart.yaml")
         if not Path(args.config).exists():
             args.config = None
@@ -232,6 +283,9 @@ def cli(argv: list[str] | None = None) -> int:
         return args.func(args)
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
+        return 2
+    except StorageError as err:
+        print(f"storage error: {err}", file=sys.stderr)
         return 2
 
 

@@ -15,6 +15,14 @@ import pyarrow.fs as pafs
 import torch
 
 
+class StorageError(Exception):
+    """A stored file is missing, unreadable or corrupt; the message names the file."""
+
+
+class CheckpointError(StorageError):
+    """A torch checkpoint (``.pt``) cannot be loaded: truncated, not a checkpoint, or holding more than tensors."""
+
+
 class Storage:
     """A directory under ``storage_path``; writes are atomic (temporary file, then move)."""
 
@@ -26,6 +34,10 @@ class Storage:
         self.uri = root if "://" in root else self.root
 
     def child(self, *parts: str) -> Storage:
+        """A folder below this one; each part is one folder name (never empty, '.', '..', or holding a '/')."""
+        for part in parts:
+            if not isinstance(part, str) or part.strip() in ("", ".", "..") or "/" in part or "\\" in part:
+                raise StorageError(f"{part!r} is not a folder name below {self.uri}")
         sub = Storage.__new__(Storage)
         sub.fs, sub.root = self.fs, "/".join([self.root.rstrip("/"), *parts])
         sub.uri = "/".join([self.uri.rstrip("/"), *parts])
@@ -42,9 +54,18 @@ class Storage:
             f.write(data)
         self.fs.move(tmp, path)
 
+    def uri_of(self, name: str) -> str:
+        """Where ``name`` lives, for messages."""
+        return f"{self.uri.rstrip('/')}/{name}"
+
     def read_bytes(self, name: str) -> bytes:
-        with self.fs.open_input_stream(self._path(name)) as f:
-            return f.read()
+        try:
+            with self.fs.open_input_stream(self._path(name)) as f:
+                return f.read()
+        except FileNotFoundError:
+            raise StorageError(f"{self.uri_of(name)}: no such file") from None
+        except OSError as err:
+            raise StorageError(f"{self.uri_of(name)}: cannot be read ({err})") from err
 
     def exists(self, name: str) -> bool:
         return self.fs.get_file_info(self._path(name)).type != pafs.FileType.NotFound
@@ -55,11 +76,28 @@ class Storage:
         self.write_bytes(name, buf.getvalue())
 
     def load_torch(self, name: str) -> Any:
-        data = io.BytesIO(self.read_bytes(name))
-        return torch.load(data, weights_only=True)
+        """A checkpoint of tensors and plain data; ``CheckpointError`` naming the file when it is unreadable."""
+        data = self.read_bytes(name)
+        try:
+            return torch.load(io.BytesIO(data), weights_only=True)
+        except Exception as err:  # truncated zip, junk, or objects weights_only refuses: all mean "not usable"
+            first = str(err).strip().splitlines()[0][:200] if str(err).strip() else type(err).__name__
+            raise CheckpointError(
+                f"{self.uri_of(name)}: not a readable torch checkpoint ({len(data):,} bytes; {first})"
+            ) from err
 
     def save_json(self, name: str, obj: Any) -> None:
         self.write_bytes(name, json.dumps(obj, indent=1, sort_keys=True).encode())
 
     def load_json(self, name: str) -> Any:
-        return json.loads(self.read_bytes(name))
+        """Parsed JSON; ``StorageError`` naming the file (and the line) when it is not valid UTF-8 JSON."""
+        data = self.read_bytes(name)
+        try:
+            return json.loads(data.decode("utf-8"))
+        except UnicodeDecodeError as err:
+            raise StorageError(f"{self.uri_of(name)}: not UTF-8 text (byte {err.start + 1})") from None
+        except json.JSONDecodeError as err:
+            where = f"line {err.lineno}, column {err.colno}"
+            raise StorageError(
+                f"{self.uri_of(name)}: corrupt JSON at {where} ({err.msg}; {len(data):,} bytes)"
+            ) from None

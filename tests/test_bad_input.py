@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import io
+import json
+import re
+from pathlib import Path
+
 import pytest
 import torch
 
 from edpc_ray import main
-from edpc_ray.config import ConfigError
+from edpc_ray.config import ConfigError, load_config
 from edpc_ray.replay import Replay
+from edpc_ray.storage import CheckpointError, Storage, StorageError
+from tests.conftest import SMOKE
 
 
 @pytest.fixture
@@ -31,3 +38,107 @@ def test_train_refuses_a_replay_larger_than_memory_before_ray(no_ray, tmp_path, 
     err = capsys.readouterr().err
     assert code == 2, err
     assert "learner.replay_capacity" in err and "bytes" in err and "available" in err
+
+
+def _valid_pt() -> bytes:
+    buf = io.BytesIO()
+    torch.save({"n_agents": 3, "seed": 0, "state": {"w": torch.zeros(4)}}, buf)
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize(
+    "content", [b"", b"not a zip", _valid_pt()[:100], _valid_pt()[:-30]], ids=["empty", "junk", "head", "truncated"]
+)
+def test_a_corrupt_checkpoint_raises_a_checkpoint_error_naming_the_file(tmp_path, content) -> None:
+    (tmp_path / "latest.pt").write_bytes(content)
+    with pytest.raises(CheckpointError, match=rf"{tmp_path / 'latest.pt'}"):
+        Storage(str(tmp_path)).load_torch("latest.pt")
+
+
+def test_a_checkpoint_with_pickled_code_is_refused_naming_the_file(tmp_path) -> None:
+    buf = io.BytesIO()
+    torch.save({"fn": print}, buf)  # weights_only=True refuses arbitrary objects
+    (tmp_path / "latest.pt").write_bytes(buf.getvalue())
+    with pytest.raises(CheckpointError, match=rf"{tmp_path / 'latest.pt'}"):
+        Storage(str(tmp_path)).load_torch("latest.pt")
+
+
+@pytest.mark.parametrize("content", [b"", b'{"run_id": "x", ', b"\xff\xfe{}"], ids=["empty", "truncated", "binary"])
+def test_corrupt_json_raises_a_storage_error_naming_the_file(tmp_path, content) -> None:
+    (tmp_path / "controller.json").write_bytes(content)
+    with pytest.raises(StorageError, match=rf"{tmp_path / 'controller.json'}"):
+        Storage(str(tmp_path)).load_json("controller.json")
+
+
+def test_a_missing_file_raises_a_storage_error_naming_it(tmp_path) -> None:
+    with pytest.raises(StorageError, match=rf"{tmp_path / 'nothing.json'}"):
+        Storage(str(tmp_path)).load_json("nothing.json")
+
+
+def _run_folder(tmp_path: Path, run_id: str = "abc123") -> Path:
+    folder = tmp_path / "runs" / "smoke" / run_id
+    folder.mkdir(parents=True)
+    config = load_config(SMOKE, [f"storage_path={tmp_path / 'runs'}"])
+    (folder / "config.json").write_text(json.dumps(config.to_dict()))
+    (folder / "controller.json").write_text(json.dumps({"run_id": run_id, "finished_stages": [0], "lineage": [None],
+                                                        "validation": []}))  # fmt: skip
+    return folder
+
+
+def _train(tmp_path: Path, *args: str) -> list[str]:
+    return ["train", *args, "--set", f"storage_path={tmp_path / 'runs'}", "--set", "name=smoke",
+            "--set", f"tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("file", "content", "message"),
+    [
+        ("controller.json", "{oops", "controller.json"),
+        ("controller.json", "[1, 2]", "controller.json"),
+        ("controller.json", '{"finished_stages": []}', "controller.json.*run_id"),
+        (
+            "controller.json",
+            '{"run_id": "abc123", "finished_stages": [1], "lineage": [], "validation": []}',
+            "controller.json.*finished_stages",
+        ),
+        ("config.json", "", "config.json"),
+        ("config.json", '{"learner": {"hidden": -1}}', "config.json.*learner.hidden"),
+        ("config.json", '["smoke"]', "config.json"),
+    ],
+)
+@pytest.mark.parametrize("with_config", [False, True], ids=["from-run", "with-config"])
+def test_resume_from_a_corrupt_run_folder_names_the_file_before_ray(
+    no_ray, tmp_path, capsys, file, content, message, with_config
+) -> None:
+    folder = _run_folder(tmp_path)
+    (folder / file).write_text(content)
+    if with_config and file == "config.json":
+        pytest.skip("with --config the run's config.json is not read")
+    config = ["--config", str(SMOKE)] if with_config else []
+    code = main.cli(_train(tmp_path, *config, "--resume", "abc123"))
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert str(folder) in err
+    assert re.search(message, err), err
+    assert not (tmp_path / "mlflow.db").exists()
+
+
+@pytest.mark.parametrize("run_id", ["", "  ", "..", ".", "a/b", "../smoke"])
+def test_resume_needs_a_run_id_that_stays_in_the_experiment_folder(no_ray, tmp_path, capsys, run_id) -> None:
+    _run_folder(tmp_path)
+    code = main.cli(_train(tmp_path, "--config", str(SMOKE), "--resume", run_id))
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "--resume" in err
+
+
+@pytest.mark.parametrize("name", ["..", "."])
+def test_a_name_that_escapes_storage_path_is_refused(name) -> None:
+    with pytest.raises(ConfigError, match=r"name must"):
+        load_config(None, [f"name={name}"])
+
+
+@pytest.mark.parametrize("part", ["..", ".", "", "a/b"])
+def test_storage_child_stays_below_its_root(tmp_path, part) -> None:
+    with pytest.raises(StorageError, match="folder name"):
+        Storage(str(tmp_path)).child(part)
