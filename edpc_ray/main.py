@@ -231,6 +231,23 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_store_exists(uri: str, configured: str = "") -> None:
+    """Refuse a sqlite store whose file does not exist: reading it would create an empty database."""
+    if not uri.startswith("sqlite:///"):
+        return
+    path = Path(uri[len("sqlite:///") :].split("?", 1)[0])
+    if not path.is_file():
+        source = (
+            f"tracking_uri={configured}" if configured
+            else f"MLFLOW_TRACKING_URI={os.environ['MLFLOW_TRACKING_URI']}" if os.environ.get("MLFLOW_TRACKING_URI")
+            else f"the default for the working directory {Path.cwd()}"
+        )  # fmt: skip
+        raise ConfigError(
+            f"tracking_uri: the MLflow database {path} does not exist ({source}); "
+            "set tracking_uri (or MLFLOW_TRACKING_URI) to the store the runs wrote"
+        )
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     """Table I / II from the MLflow store: test reward per noise rate and algorithm, and a plot."""
     from edpc_ray.evaluate import format_table, plot_noise_curves
@@ -238,6 +255,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, args.set)
     uri = resolve_tracking_uri(config.tracking_uri)
+    check_store_exists(uri, config.tracking_uri)
     runs = finished_runs(uri, config.name)
     print(f"experiment {config.name!r} at {uri}: {len(runs)} finished runs")
     print(format_table(runs))

@@ -142,3 +142,13 @@ def test_a_name_that_escapes_storage_path_is_refused(name) -> None:
 def test_storage_child_stays_below_its_root(tmp_path, part) -> None:
     with pytest.raises(StorageError, match="folder name"):
         Storage(str(tmp_path)).child(part)
+
+
+@pytest.mark.parametrize("uri", ["sqlite:///{tmp}/mlflw.db", "{tmp}/typo"], ids=["sqlite", "folder"])
+def test_report_refuses_a_store_that_does_not_exist(tmp_path, capsys, monkeypatch, uri) -> None:
+    monkeypatch.chdir(tmp_path)
+    code = main.cli(["report", "--set", f"tracking_uri={uri.format(tmp=tmp_path)}", "--plot", str(tmp_path / "p.png")])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "does not exist" in err and "tracking_uri" in err
+    assert list(tmp_path.iterdir()) == []  # no empty database was created
