@@ -219,14 +219,39 @@ ALGORITHMS: dict[str, dict[str, Any]] = {
 }  # fmt: skip
 
 
-def without_preset(tree: dict[str, Any]) -> dict[str, Any]:
-    """``tree`` without the fields any algorithm preset sets (so that another algorithm's preset applies)."""
+def without_preset(tree: dict[str, Any], keep: typing.Iterable[str] = ()) -> dict[str, Any]:
+    """``tree`` without ``algorithm`` and the fields any preset sets, so that another algorithm's preset applies.
+
+    ``keep``: dotted paths the user set explicitly (``explicit_paths``); they stay, as they would in ``train``.
+    """
     out = _deep_copy(tree)
     out.pop("algorithm", None)
-    for path in {p for preset in ALGORITHMS.values() for p in preset}:
+    for path in {p for preset in ALGORITHMS.values() for p in preset} - set(keep):
         section, key = path.split(".")
         out.get(section, {}).pop(key, None)
     return out
+
+
+def explicit_paths(path: str | Path | None = None, overrides: list[str] | None = None) -> set[str]:
+    """The dotted paths a config file and ``--set`` items set themselves (not filled from defaults or a preset)."""
+    tree: dict[str, Any] = {}
+    if path is not None:
+        tree = _safe_load(Path(path).read_text(encoding="utf-8"), str(path)) or {}
+    tree = _deep_copy(tree) if isinstance(tree, dict) else {}
+    for key, value in parse_overrides(overrides or []).items():
+        _set_dotted(tree, key, value)
+    return set(_flatten(tree))
+
+
+def preset_conflicts(config: RunConfig, explicit: typing.Iterable[str]) -> list[str]:
+    """The explicit settings of ``config`` that differ from what its algorithm's preset sets, described."""
+    flat, preset = config.flat(), ALGORITHMS[config.algorithm]
+    return [
+        f"{p}={flat[p]!r} (set explicitly) contradicts algorithm={config.algorithm}, whose preset sets "
+        f"{p}={preset[p]!r}"
+        for p in sorted(set(explicit) & set(preset))
+        if flat[p] != preset[p]
+    ]
 
 
 def _choice(path: str, value: object, allowed: tuple[str, ...]) -> None:

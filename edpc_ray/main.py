@@ -203,7 +203,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     check_replay_memory(config)
     started = _init_ray()
     try:
-        results = run_sweep(config, grid, seeds=args.seeds, overrides=args.set)
+        results = run_sweep(config, grid, seeds=args.seeds, overrides=args.set, config_path=args.config)
         print("\ntrial                                     test reward  MLflow run")
         for r in results:
             print(f"{r['trial']:<40}  {r['test_reward']:11.2f}  {r['run_id']}")

@@ -13,7 +13,15 @@ from typing import Any
 
 from ray import tune
 
-from edpc_ray.config import ConfigError, RunConfig, config_from_dict, parse_value, without_preset
+from edpc_ray.config import (
+    ConfigError,
+    RunConfig,
+    config_from_dict,
+    explicit_paths,
+    parse_value,
+    preset_conflicts,
+    without_preset,
+)
 from edpc_ray.tracking import resolve_tracking_uri
 
 TRIAL_CPUS = 0.01  # the trial function only waits on the controller
@@ -26,7 +34,7 @@ def parse_grid(items: list[str]) -> dict[str, list[Any]]:
         key, sep, text = item.partition("=")
         if not sep or not key or not text:
             raise ConfigError(f"--grid expects key=v1,v2,..., got {item!r}")
-        grid[key.strip()] = [parse_value(v) for v in text.split(",")]
+        grid[key.strip()] = [parse_value(v, f"--grid {item} (value {v!r})") for v in text.split(",")]
     return grid
 
 
@@ -52,9 +60,21 @@ def _trial(params: dict[str, Any]) -> None:
 
 
 def run_sweep(
-    config: RunConfig, grid: dict[str, list[Any]], seeds: int = 1, overrides: list[str] | None = None
+    config: RunConfig,
+    grid: dict[str, list[Any]],
+    seeds: int = 1,
+    overrides: list[str] | None = None,
+    config_path: str | Path | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every grid point (x seeds) as a Tune trial; returns per trial its name, test reward and MLflow run."""
+    """Run every grid point (x seeds) as a Tune trial; returns per trial its name, test reward and MLflow run.
+
+    ``config`` was loaded from ``config_path`` with the ``--set`` items ``overrides``. When the grid sweeps
+    ``algorithm``, each point takes its algorithm's preset, except for the fields the file or ``--set`` set
+    explicitly: those stay, as in ``train``. An explicit setting that contradicts a swept algorithm's preset
+    (``--set evolution.mutation=false`` with ``algorithm=edpc``) is refused before any trial starts, since the
+    trial would be labelled with an algorithm it does not run; sweep such a field as a grid axis instead (an
+    axis is each point's own setting and shows in the trial name).
+    """
     import ray
 
     if seeds < 1:
@@ -64,10 +84,19 @@ def run_sweep(
     base["tracking_uri"] = resolve_tracking_uri(config.tracking_uri)
     if "://" not in config.storage_path:
         base["storage_path"] = str(Path(config.storage_path).resolve())
+    explicit = explicit_paths(config_path, overrides)
     configs = []
     for point in grid_points(grid, seeds):
-        tree = without_preset(base) if "algorithm" in point else base  # each algorithm's own preset applies
-        configs.append((tree, point, config_from_dict(tree, point)))  # every point validated before any trial
+        tree = base
+        if "algorithm" in point:  # each algorithm's own preset applies, under what the user set explicitly
+            tree = without_preset(base, keep=explicit)
+        point_config = config_from_dict(tree, point)  # every point validated before any trial
+        conflicts = preset_conflicts(point_config, explicit - set(point)) if "algorithm" in point else []
+        if conflicts:
+            raise ConfigError(
+                f"sweep point {trial_name(point)}: {conflicts[0]}; drop the setting, or sweep it as a --grid axis"
+            )
+        configs.append((tree, point, point_config))
     k = config.evolution.population_size
     total = ray.cluster_resources().get("CPU", 1.0)
     cpus = config.individual.num_cpus or round(min(1.0, (total - TRIAL_CPUS) / k), 2)

@@ -152,3 +152,69 @@ def test_report_refuses_a_store_that_does_not_exist(tmp_path, capsys, monkeypatc
     assert code == 2, err
     assert "does not exist" in err and "tracking_uri" in err
     assert list(tmp_path.iterdir()) == []  # no empty database was created
+
+
+@pytest.fixture
+def fake_tune(monkeypatch):
+    """run_sweep up to the Tuner, without Ray: returns the trials' (base tree, overrides) as Tune would get them."""
+    import ray
+
+    from edpc_ray import sweep
+
+    captured: list[dict] = []
+
+    class Tuner:
+        def __init__(self, trainable, param_space, run_config):
+            captured.extend(param_space["trial"]["grid_search"])
+
+        def fit(self):
+            return []
+
+    monkeypatch.setattr(ray, "cluster_resources", lambda: {"CPU": 2.0})
+    monkeypatch.setattr(sweep.tune, "Tuner", Tuner)
+    return captured
+
+
+def test_sweep_over_algorithms_keeps_preset_fields_set_with_set(tmp_path, fake_tune) -> None:
+    from edpc_ray.config import config_from_dict
+    from edpc_ray.sweep import parse_grid, run_sweep
+
+    sets = ["evolution.mutation=false", f"storage_path={tmp_path / 'runs'}"]
+    run_sweep(load_config(None, sets), parse_grid(["algorithm=maddpg,r_maddpg"]), seeds=1, overrides=sets)
+    configs = [config_from_dict(t["base"], t["overrides"]) for t in fake_tune]
+    assert [c.algorithm for c in configs] == ["maddpg", "r_maddpg"]
+    assert [c.learner.variant for c in configs] == ["maddpg", "r_maddpg"]  # each algorithm's own preset applies
+    assert [c.evolution.mutation for c in configs] == [False, False]  # and the explicit setting survives
+
+
+def _sweep_configs(tmp_path: Path, trials: list, grid: list[str], sets: list[str], config_path: Path | None = None):
+    from edpc_ray.config import config_from_dict
+    from edpc_ray.sweep import parse_grid, run_sweep
+
+    sets = [*sets, f"storage_path={tmp_path / 'runs'}"]
+    config = load_config(config_path, sets)
+    run_sweep(config, parse_grid(grid), seeds=1, overrides=sets, config_path=config_path)
+    return [config_from_dict(t["base"], t["overrides"]) for t in trials]
+
+
+def test_sweep_keeps_preset_fields_the_config_file_sets(tmp_path, fake_tune) -> None:
+    path = tmp_path / "sweep.yaml"
+    path.write_text("evolution:\n  mutation: false\n")
+    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=maddpg,r_maddpg"], [], path)
+    assert [c.evolution.mutation for c in configs] == [False, False]
+
+
+def test_sweep_refuses_an_explicit_setting_that_contradicts_a_swept_algorithm(tmp_path, fake_tune) -> None:
+    message = r"evolution\.mutation=False .* contradicts algorithm=edpc, whose preset sets evolution\.mutation=True"
+    with pytest.raises(ConfigError, match=message):
+        _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,epc"], ["evolution.mutation=false"])
+    assert fake_tune == []  # refused before any trial
+
+
+def test_sweep_accepts_settings_that_agree_and_grid_axes_over_preset_fields(tmp_path, fake_tune) -> None:
+    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=epc,ra_epc"], ["evolution.mutation=false"])
+    assert [(c.learner.variant, c.evolution.mutation) for c in configs] == [("a_maddpg", False), ("ra_maddpg", False)]
+    fake_tune.clear()
+    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,epc", "evolution.mutation=false,true"], [])
+    got = [(c.algorithm, c.evolution.mutation) for c in configs]
+    assert got == [("edpc", False), ("edpc", True), ("epc", False), ("epc", True)]  # an axis is each point's own
