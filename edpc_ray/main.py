@@ -196,11 +196,12 @@ def _config_of_run(args: argparse.Namespace) -> RunConfig:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from edpc_ray.sweep import parse_grid, run_sweep
+    from edpc_ray.sweep import parse_grid, run_sweep, sweep_points
 
     config = load_config(args.config, args.set)
     grid = parse_grid(args.grid)
-    check_replay_memory(config)
+    for _, _, point_config in sweep_points(config, grid, args.seeds, args.set, args.config):
+        check_replay_memory(point_config)  # every point validated before Ray starts
     started = _init_ray()
     try:
         results = run_sweep(config, grid, seeds=args.seeds, overrides=args.set, config_path=args.config)

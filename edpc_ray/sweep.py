@@ -59,6 +59,45 @@ def _trial(params: dict[str, Any]) -> None:
     tune.report({"test_reward": summary["best_test_reward"], "run_id": summary["run_id"]})
 
 
+def sweep_points(
+    config: RunConfig,
+    grid: dict[str, list[Any]],
+    seeds: int = 1,
+    overrides: list[str] | None = None,
+    config_path: str | Path | None = None,
+) -> list[tuple[dict[str, Any], dict[str, Any], RunConfig]]:
+    """Every grid point (x seeds) as (base tree, point overrides, validated config); no Ray needed.
+
+    ``config`` was loaded from ``config_path`` with the ``--set`` items ``overrides``. When the grid sweeps
+    ``algorithm``, each point takes its algorithm's preset, except for the fields the file or ``--set`` set
+    explicitly: those stay, as in ``train``. An explicit setting that contradicts a swept algorithm's preset
+    (``--set evolution.mutation=false`` with ``algorithm=edpc``) is refused, since the trial would be labelled
+    with an algorithm it does not run; sweep such a field as a grid axis instead (an axis is each point's own
+    setting and shows in the trial name).
+    """
+    if seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+    base = config.to_dict()
+    # Paths a trial sees must not depend on its working directory (Tune runs trials in their own folders).
+    base["tracking_uri"] = resolve_tracking_uri(config.tracking_uri)
+    if "://" not in config.storage_path:
+        base["storage_path"] = str(Path(config.storage_path).resolve())
+    explicit = explicit_paths(config_path, overrides)
+    points = []
+    for point in grid_points(grid, seeds):
+        tree = base
+        if "algorithm" in point:  # each algorithm's own preset applies, under what the user set explicitly
+            tree = without_preset(base, keep=explicit)
+        point_config = config_from_dict(tree, point)
+        conflicts = preset_conflicts(point_config, explicit - set(point)) if "algorithm" in point else []
+        if conflicts:
+            raise ConfigError(
+                f"sweep point {trial_name(point)}: {conflicts[0]}; drop the setting, or sweep it as a --grid axis"
+            )
+        points.append((tree, point, point_config))
+    return points
+
+
 def run_sweep(
     config: RunConfig,
     grid: dict[str, list[Any]],
@@ -68,35 +107,12 @@ def run_sweep(
 ) -> list[dict[str, Any]]:
     """Run every grid point (x seeds) as a Tune trial; returns per trial its name, test reward and MLflow run.
 
-    ``config`` was loaded from ``config_path`` with the ``--set`` items ``overrides``. When the grid sweeps
-    ``algorithm``, each point takes its algorithm's preset, except for the fields the file or ``--set`` set
-    explicitly: those stay, as in ``train``. An explicit setting that contradicts a swept algorithm's preset
-    (``--set evolution.mutation=false`` with ``algorithm=edpc``) is refused before any trial starts, since the
-    trial would be labelled with an algorithm it does not run; sweep such a field as a grid axis instead (an
-    axis is each point's own setting and shows in the trial name).
+    The points are those of ``sweep_points`` (all validated before any trial starts).
     """
     import ray
 
-    if seeds < 1:
-        raise ConfigError(f"--seeds must be >= 1, got {seeds}")
-    base = config.to_dict()
-    # Paths a trial sees must not depend on its working directory (Tune runs trials in their own folders).
-    base["tracking_uri"] = resolve_tracking_uri(config.tracking_uri)
-    if "://" not in config.storage_path:
-        base["storage_path"] = str(Path(config.storage_path).resolve())
-    explicit = explicit_paths(config_path, overrides)
-    configs = []
-    for point in grid_points(grid, seeds):
-        tree = base
-        if "algorithm" in point:  # each algorithm's own preset applies, under what the user set explicitly
-            tree = without_preset(base, keep=explicit)
-        point_config = config_from_dict(tree, point)  # every point validated before any trial
-        conflicts = preset_conflicts(point_config, explicit - set(point)) if "algorithm" in point else []
-        if conflicts:
-            raise ConfigError(
-                f"sweep point {trial_name(point)}: {conflicts[0]}; drop the setting, or sweep it as a --grid axis"
-            )
-        configs.append((tree, point, point_config))
+    configs = sweep_points(config, grid, seeds, overrides, config_path)
+    storage_path = configs[0][0]["storage_path"]  # resolved as every trial sees it
     k = config.evolution.population_size
     total = ray.cluster_resources().get("CPU", 1.0)
     cpus = config.individual.num_cpus or round(min(1.0, (total - TRIAL_CPUS) / k), 2)
@@ -112,7 +128,7 @@ def run_sweep(
     tuner = tune.Tuner(
         tune.with_resources(lambda p: _trial(p["trial"]), factory),
         param_space=param_space,
-        run_config=tune.RunConfig(name=f"sweep-{config.name}", storage_path=base["storage_path"], verbose=1),
+        run_config=tune.RunConfig(name=f"sweep-{config.name}", storage_path=storage_path, verbose=1),
     )  # fmt: skip
     results = tuner.fit()
     out = []

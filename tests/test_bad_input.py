@@ -218,3 +218,11 @@ def test_sweep_accepts_settings_that_agree_and_grid_axes_over_preset_fields(tmp_
     configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,epc", "evolution.mutation=false,true"], [])
     got = [(c.algorithm, c.evolution.mutation) for c in configs]
     assert got == [("edpc", False), ("edpc", True), ("epc", False), ("epc", True)]  # an axis is each point's own
+
+
+def test_sweep_refuses_bad_points_before_ray(no_ray, tmp_path, capsys) -> None:
+    sets = ["--set", "evolution.mutation=false", "--set", f"storage_path={tmp_path}"]
+    code = main.cli(["sweep", "--config", str(SMOKE), "--grid", "algorithm=edpc,epc", *sets])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "contradicts algorithm=edpc" in err
