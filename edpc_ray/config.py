@@ -330,6 +330,32 @@ def _check_unique_keys(node: yaml.Node, path: str = "", seen: set[int] | None = 
             _check_unique_keys(item, f"{path}[{i}]", seen, lines)
 
 
+MAX_NODES = 100_000  # a config is small; more after expanding aliases is a mistake (or a "billion laughs")
+
+
+def _check_aliases(node: yaml.Node, sizes: dict[int, int], open_: set[int]) -> int:
+    """Nodes in ``node`` with aliases expanded; refuses an alias inside itself and expansions past MAX_NODES."""
+    if id(node) in sizes:
+        return sizes[id(node)]
+    if id(node) in open_:
+        raise yaml.composer.ComposerError(problem="an alias refers to a node that contains it",
+                                          problem_mark=node.start_mark)  # fmt: skip
+    open_.add(id(node))
+    children: list[yaml.Node] = []
+    if isinstance(node, yaml.MappingNode):
+        children = [n for pair in node.value for n in pair]
+    elif isinstance(node, yaml.SequenceNode):
+        children = list(node.value)
+    size = 1 + sum(_check_aliases(child, sizes, open_) for child in children)
+    if size > MAX_NODES:
+        raise yaml.composer.ComposerError(
+            problem=f"more than {MAX_NODES:,} values once aliases are expanded", problem_mark=node.start_mark
+        )
+    open_.discard(id(node))
+    sizes[id(node)] = size
+    return size
+
+
 def _yaml_message(err: yaml.YAMLError, source: str, lines: bool) -> str:
     """``source, line L, column C: what`` from a PyYAML error (its own text names an anonymous string)."""
     if not isinstance(err, yaml.MarkedYAMLError) or err.problem_mark is None:
@@ -354,6 +380,7 @@ def _safe_load(text: str, source: str = "<string>", lines: bool = True) -> Any:
         node = loader.get_single_node()
         if node is None:
             return None
+        _check_aliases(node, {}, set())
         _check_unique_keys(node, lines=lines)
         return loader.construct_document(node)
     except yaml.YAMLError as err:

@@ -138,3 +138,18 @@ def test_odd_keys_and_values_fail_as_config_errors(tmp_path, text, message):
     path.write_text(text)
     with pytest.raises(ConfigError, match=re.escape(message)):
         load_config(path)
+
+
+def test_recursive_and_exploding_aliases_are_refused(tmp_path):
+    path = tmp_path / "alias.yaml"
+    path.write_text("learner: &l {hidden: *l}\n")
+    with pytest.raises(ConfigError, match=rf"{path}, line 1.*alias refers to a node that contains it"):
+        load_config(path)
+    lines = ["a0: &a0 {" + ", ".join(f"k{j}: 1" for j in range(10)) + "}"]
+    lines += [f"a{i}: &a{i} {{" + ", ".join(f"k{j}: *a{i - 1}" for j in range(10)) + "}" for i in range(1, 7)]
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ConfigError, match=r"more than 100,000 values once aliases are expanded"):
+        load_config(path)
+    path.write_text("base: &b {hidden: 8}\nlearner: *b\n")  # a plain alias is fine (then: unknown key base)
+    with pytest.raises(ConfigError, match="unknown key base"):
+        load_config(path)
