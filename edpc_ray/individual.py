@@ -97,6 +97,8 @@ class Individual:
     def load_agents(self, agents: list[AgentWeights]) -> None:
         """Replace the set's agents; every value must be a finite floating-point tensor (nothing loads otherwise)."""
         for i, agent in enumerate(agents):
+            if not isinstance(agent, dict):
+                raise ValueError(f"agent {i} must be a dict of tensors keyed 'role/param', got {type(agent).__name__}")
             for key, value in agent.items():
                 _check_weight(i, key, value)
         self.learner.load_agent_states(agents)

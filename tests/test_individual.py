@@ -139,3 +139,10 @@ def test_load_agents_requires_finite_floating_tensors(bad, message) -> None:
     with pytest.raises(ValueError, match=rf"agent 1: {key} .*{message}"):
         ind.load_agents(agents)
     assert torch.equal(ind.agent_weights(1)[key], before)  # nothing was loaded
+
+
+def test_load_agents_refuses_an_agent_that_is_not_a_dict() -> None:
+    ind = _individual(3)
+    agents = [ind.agent_weights(k) for k in range(3)]
+    with pytest.raises(ValueError, match="agent 2 must be a dict of tensors"):
+        ind.load_agents([*agents[:2], list(agents[2].values())])
