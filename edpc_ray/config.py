@@ -243,12 +243,11 @@ def explicit_paths(path: str | Path | None = None, overrides: list[str] | None =
     return set(_flatten(tree))
 
 
-def preset_conflicts(config: RunConfig, explicit: typing.Iterable[str]) -> list[str]:
-    """The explicit settings of ``config`` that differ from what its algorithm's preset sets, described."""
+def preset_overrides(config: RunConfig, explicit: typing.Iterable[str]) -> list[str]:
+    """The explicit settings of ``config`` that override what its algorithm's preset sets, described."""
     flat, preset = config.flat(), ALGORITHMS[config.algorithm]
     return [
-        f"{p}={flat[p]!r} (set explicitly) contradicts algorithm={config.algorithm}, whose preset sets "
-        f"{p}={preset[p]!r}"
+        f"{p}={flat[p]!r} (set explicitly) overrides algorithm={config.algorithm}'s preset {p}={preset[p]!r}"
         for p in sorted(set(explicit) & set(preset))
         if flat[p] != preset[p]
     ]

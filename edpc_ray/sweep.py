@@ -19,7 +19,7 @@ from edpc_ray.config import (
     config_from_dict,
     explicit_paths,
     parse_value,
-    preset_conflicts,
+    preset_overrides,
     without_preset,
 )
 from edpc_ray.tracking import resolve_tracking_uri
@@ -70,10 +70,10 @@ def sweep_points(
 
     ``config`` was loaded from ``config_path`` with the ``--set`` items ``overrides``. When the grid sweeps
     ``algorithm``, each point takes its algorithm's preset, except for the fields the file or ``--set`` set
-    explicitly: those stay, as in ``train``. An explicit setting that contradicts a swept algorithm's preset
-    (``--set evolution.mutation=false`` with ``algorithm=edpc``) is refused, since the trial would be labelled
-    with an algorithm it does not run; sweep such a field as a grid axis instead (an axis is each point's own
-    setting and shows in the trial name).
+    explicitly: those win over every swept algorithm's preset, exactly as in ``train --set algorithm=...``
+    (``--set evolution.population_size=3`` gives the K = 1 baselines K = 3). A combination the explicit
+    setting makes invalid (``--set learner.variant=maddpg`` with ``algorithm=edpc``: MLP nets and a curriculum)
+    fails here, naming the point; ``run_sweep`` prints every preset value an explicit setting overrides.
     """
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
@@ -88,12 +88,10 @@ def sweep_points(
         tree = base
         if "algorithm" in point:  # each algorithm's own preset applies, under what the user set explicitly
             tree = without_preset(base, keep=explicit)
-        point_config = config_from_dict(tree, point)
-        conflicts = preset_conflicts(point_config, explicit - set(point)) if "algorithm" in point else []
-        if conflicts:
-            raise ConfigError(
-                f"sweep point {trial_name(point)}: {conflicts[0]}; drop the setting, or sweep it as a --grid axis"
-            )
+        try:
+            point_config = config_from_dict(tree, point)
+        except ConfigError as err:
+            raise ConfigError(f"sweep point {trial_name(point)}: {err}") from None
         points.append((tree, point, point_config))
     return points
 
@@ -113,6 +111,11 @@ def run_sweep(
 
     configs = sweep_points(config, grid, seeds, overrides, config_path)
     storage_path = configs[0][0]["storage_path"]  # resolved as every trial sees it
+    if "algorithm" in grid:
+        explicit = explicit_paths(config_path, overrides)
+        notes = {n: None for _, point, c in configs for n in preset_overrides(c, explicit - set(point))}
+        for note in notes:
+            print(f"[sweep] {note}", flush=True)
     k = config.evolution.population_size
     total = ray.cluster_resources().get("CPU", 1.0)
     cpus = config.individual.num_cpus or round(min(1.0, (total - TRIAL_CPUS) / k), 2)

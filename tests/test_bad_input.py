@@ -204,11 +204,12 @@ def test_sweep_keeps_preset_fields_the_config_file_sets(tmp_path, fake_tune) -> 
     assert [c.evolution.mutation for c in configs] == [False, False]
 
 
-def test_sweep_refuses_an_explicit_setting_that_contradicts_a_swept_algorithm(tmp_path, fake_tune) -> None:
-    message = r"evolution\.mutation=False .* contradicts algorithm=edpc, whose preset sets evolution\.mutation=True"
-    with pytest.raises(ConfigError, match=message):
-        _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,epc"], ["evolution.mutation=false"])
-    assert fake_tune == []  # refused before any trial
+def test_sweep_explicit_setting_wins_over_each_swept_preset_and_is_reported(tmp_path, fake_tune, capsys) -> None:
+    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,epc"], ["evolution.mutation=false"])
+    assert [(c.learner.variant, c.evolution.mutation) for c in configs] == [("ra_maddpg", False), ("a_maddpg", False)]
+    out = capsys.readouterr().out
+    assert "evolution.mutation=False (set explicitly) overrides algorithm=edpc's preset evolution.mutation=True" in out
+    assert "algorithm=epc" not in out  # epc's preset agrees
 
 
 def test_sweep_accepts_settings_that_agree_and_grid_axes_over_preset_fields(tmp_path, fake_tune) -> None:
@@ -221,8 +222,8 @@ def test_sweep_accepts_settings_that_agree_and_grid_axes_over_preset_fields(tmp_
 
 
 def test_sweep_refuses_bad_points_before_ray(no_ray, tmp_path, capsys) -> None:
-    sets = ["--set", "evolution.mutation=false", "--set", f"storage_path={tmp_path}"]
-    code = main.cli(["sweep", "--config", str(SMOKE), "--grid", "algorithm=edpc,epc", *sets])
+    sets = ["--set", "algorithm=maddpg", "--set", "learner.variant=maddpg", "--set", f"storage_path={tmp_path}"]
+    code = main.cli(["sweep", "--config", str(SMOKE), "--grid", "algorithm=maddpg,edpc", *sets])
     err = capsys.readouterr().err
     assert code == 2, err
-    assert "contradicts algorithm=edpc" in err
+    assert "sweep point algorithm=edpc,seed=0" in err and "MLP networks" in err
