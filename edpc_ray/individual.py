@@ -42,23 +42,17 @@ class TrainReport:
     mean_reward: float  # mean per-agent episode reward the agents received (noisy)
     mean_true_reward: float
     agent_true_rewards: tuple[float, ...]  # per agent, mean true episode reward
-    curve: tuple[tuple[int, float, float], ...] = field(
-        default=()
-    )  # (episodes so far, noisy, true) per round
+    curve: tuple[tuple[int, float, float], ...] = field(default=())  # (episodes so far, noisy, true) per round
 
 
 class Individual:
     """One agent set training in its own B games."""
 
-    def __init__(
-        self, game: GameConfig, learner: LearnerConfig, individual: IndividualConfig, seed: int
-    ) -> None:
+    def __init__(self, game: GameConfig, learner: LearnerConfig, individual: IndividualConfig, seed: int) -> None:
         self.game, self.learner_config, self.individual_config, self.seed = game, learner, individual, seed
         self.device = torch.device(individual.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise ValueError(
-                "individual.device is 'cuda' but torch sees no CUDA device; use individual.device=cpu"
-            )
+            raise ValueError("individual.device is 'cuda' but torch sees no CUDA device; use individual.device=cpu")
         self.envs = FoodCollection(game, individual.n_envs, seed=derive_seed(seed, "train_games"),
                                    device=self.device, check=False)  # fmt: skip
         with torch.random.fork_rng(devices=[]):  # weight init from the individual's own seed, not global state
@@ -93,6 +87,10 @@ class Individual:
         if not 0 <= k < self.n_agents:
             raise IndexError(f"agent index {k} out of range for a set of {self.n_agents}")
         return self.learner.agent_state(k)
+
+    def weights_finite(self) -> bool:
+        """Whether every weight of every agent (networks and targets) is finite: False once training diverged."""
+        return all(bool(torch.isfinite(v).all()) for k in range(self.n_agents) for v in self.agent_weights(k).values())
 
     def load_agents(self, agents: list[AgentWeights]) -> None:
         """Replace the set's agents; every value must be a finite floating-point tensor (nothing loads otherwise)."""
@@ -162,6 +160,12 @@ class Individual:
         rewards: "noisy" (what agents receive; deployment's view) or "true". policy: learned | scripted | random.
         Each call draws new games from its own stream (or ``seed``), so training is not perturbed.
         """
+        return self.episode_rewards(episodes, rewards, policy, seed).mean(0)
+
+    def episode_rewards(
+        self, episodes: int, rewards: str = "noisy", policy: str = "learned", seed: int | None = None
+    ) -> np.ndarray:
+        """Each agent's reward in each of ``episodes`` fresh episodes, shape (episodes, N) (see ``validate``)."""
         if rewards not in ("noisy", "true"):
             raise ValueError(f"rewards must be 'noisy' or 'true', got {rewards!r}")
         if policy not in POLICIES:
@@ -171,11 +175,9 @@ class Individual:
         if seed is None:
             seed = derive_seed(self.seed, "validate", self._validations)
             self._validations += 1
-        games = FoodCollection(
-            self.game, min(episodes, EVAL_BATCH), seed=seed, device=self.device, check=False
-        )
+        games = FoodCollection(self.game, min(episodes, EVAL_BATCH), seed=seed, device=self.device, check=False)
         rng = torch_generator(derive_seed(seed, "policy"), self.device)
-        total = torch.zeros(self.n_agents, dtype=torch.float64, device=self.device)
+        out_rows: list[Tensor] = []
         done = 0
         while done < episodes:
             obs = games.reset()
@@ -191,9 +193,9 @@ class Individual:
                 ep += out.reward if rewards == "noisy" else out.true_reward
                 obs = out.obs
             take = min(games.batch_size, episodes - done)
-            total += ep[:take].sum(0)
+            out_rows.append(ep[:take])
             done += take
-        return (total / episodes).cpu().numpy()
+        return torch.cat(out_rows).cpu().numpy()
 
     def checkpoint(self) -> dict[str, Any]:
         """Agents, optimisers, counters and generator states (replay is not saved: it refills in a few rounds)."""
@@ -211,9 +213,7 @@ class Individual:
         self.load_agents(ckpt["agents"])
         for key, state in ckpt["optimizers"].items():
             self.learner.optimizers[key].load_state_dict(state)
-        (self.episodes_done, self.transitions, self.updates, self._pending, self._validations) = ckpt[
-            "counters"
-        ]
+        (self.episodes_done, self.transitions, self.updates, self._pending, self._validations) = ckpt["counters"]
         g = ckpt["generators"]
         self.learner.generator.set_state(g["learner"])
         self.replay.generator.set_state(g["replay"])

@@ -75,6 +75,33 @@ def finish_run(tracking_uri: str, run_id: str, status: str) -> None:
     MlflowClient(tracking_uri).set_terminated(run_id, status)
 
 
+AGENT_SET_ARTIFACT = "model/best_agents.safetensors"
+
+
+def download_agent_set(tracking_uri: str, run_id: str, dst: Path) -> tuple[dict[str, Any], Path]:
+    """A run's config (its ``config.json``) and chosen agent set (``model/best_agents.safetensors``), into dst."""
+    from mlflow.exceptions import MlflowException
+
+    client = MlflowClient(tracking_uri)
+    try:
+        client.get_run(run_id)
+    except MlflowException as err:
+        raise ValueError(f"no MLflow run {run_id!r} at {tracking_uri}") from err
+    try:
+        weights = Path(client.download_artifacts(run_id, AGENT_SET_ARTIFACT, str(dst)))
+    except (MlflowException, OSError) as err:
+        raise ValueError(f"MLflow run {run_id} has no {AGENT_SET_ARTIFACT} (did it finish?)") from err
+    config = json.loads(Path(client.download_artifacts(run_id, "config.json", str(dst))).read_text())
+    return config, weights
+
+
+def log_file(tracking_uri: str, run_id: str, path: Path, folder: str) -> str:
+    """Log one file to a run's artifacts under ``folder``; returns its artifact URI."""
+    client = MlflowClient(tracking_uri)
+    client.log_artifact(run_id, str(path), folder)
+    return f"{client.get_run(run_id).info.artifact_uri}/{folder}/{path.name}"
+
+
 class StageLogger:
     """What the controller logs, per stage and individual."""
 
@@ -164,17 +191,24 @@ class StageLogger:
         """Test metrics, the summary, the lineage and the best set's weights (safetensors)."""
         from safetensors.numpy import save_file
 
-        metrics = [("test/mean_reward", summary["best_test_reward"], 0)]
+        ref = summary["reference"]
+        metrics = [("test/mean_reward", summary["best_test_reward"], 0), ("test/stderr", summary["test_stderr"], 0),
+                   ("test/random_reward", ref["random"], 0), ("test/scripted_reward", ref["scripted"], 0),
+                   ("test/fraction_of_scripted", summary["fraction_of_scripted"], 0)]  # fmt: skip
         metrics += [(f"test/ind{k}/mean_reward", m, 0) for k, m in enumerate(summary["test_rewards"])]
+        metrics += [
+            (f"select/ind{k}/mean_reward", f, 0) for k, f in enumerate(summary["selection_fitness"]) if np.isfinite(f)
+        ]
         self._log(metrics)
         self.client.set_tag(self.run_id, "best_individual", str(summary["best_individual"]))
+        self.client.set_tag(self.run_id, "best_of", str(summary["best_of"]))
+        if summary["excluded"]:
+            self.client.set_tag(self.run_id, "excluded_individuals", ",".join(map(str, summary["excluded"])))
         self._json(summary, "summary.json", "")
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "best_agents.safetensors"
             tensors = {
-                f"agent{i}/{k}": np.ascontiguousarray(v)
-                for i, a in enumerate(best_agents)
-                for k, v in a.items()
+                f"agent{i}/{k}": np.ascontiguousarray(v) for i, a in enumerate(best_agents) for k, v in a.items()
             }
             save_file(tensors, str(path), metadata={"n_agents": str(len(best_agents))})
             self.client.log_artifact(self.run_id, str(path), "model")
@@ -196,6 +230,7 @@ def finished_runs(tracking_uri: str, experiment: str) -> list[dict[str, Any]]:
             "n_agents": int(r.data.tags.get("n_agents_final", "0")),
             "seed": r.data.tags.get("seed", "?"),
             "test_reward": r.data.metrics.get("test/mean_reward", float("nan")),
+            "best_of": int(r.data.tags.get("best_of", r.data.params.get("evolution.population_size", "0"))),
         }
         for r in runs
     ]

@@ -227,3 +227,11 @@ def test_sweep_refuses_bad_points_before_ray(no_ray, tmp_path, capsys) -> None:
     err = capsys.readouterr().err
     assert code == 2, err
     assert "sweep point algorithm=edpc,seed=0" in err and "MLP networks" in err
+
+
+def test_sweep_gives_an_explicit_population_size_to_the_k1_baselines(tmp_path, fake_tune) -> None:
+    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,maddpg"], [])
+    assert [c.evolution.population_size for c in configs] == [3, 1]  # the presets: K = 1 for the baselines
+    fake_tune.clear()
+    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,maddpg"], ["evolution.population_size=2"])
+    assert [c.evolution.population_size for c in configs] == [2, 2]  # unless the user asks for more

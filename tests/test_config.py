@@ -153,3 +153,16 @@ def test_recursive_and_exploding_aliases_are_refused(tmp_path):
     path.write_text("base: &b {hidden: 8}\nlearner: *b\n")  # a plain alias is fine (then: unknown key base)
     with pytest.raises(ConfigError, match="unknown key base"):
         load_config(path)
+
+
+def test_baselines_train_one_system_per_seed_unless_asked():
+    """The paper trains one MADDPG / R-MADDPG per seed: their presets set K = 1; an explicit K wins."""
+    root = Path(__file__).resolve().parents[1] / "configs"
+    for algorithm in ("maddpg", "r_maddpg"):
+        assert load_config(None, [f"algorithm={algorithm}"]).evolution.population_size == 1
+        assert load_config(root / "paper.yaml", [f"algorithm={algorithm}"]).evolution.population_size == 1
+        asked = load_config(None, [f"algorithm={algorithm}", "evolution.population_size=3"])
+        assert asked.evolution.population_size == 3
+    assert load_config(root / "maddpg.yaml").evolution.population_size == 1
+    for algorithm in ("edpc", "epc", "ra_epc", "ra_epc_mutation"):
+        assert load_config(root / "paper.yaml", [f"algorithm={algorithm}"]).evolution.population_size == 3
