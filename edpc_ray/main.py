@@ -279,7 +279,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     import torch
 
-    from edpc_ray.config import config_from_dict, parse_value
+    from edpc_ray.config import config_from_dict, parse_overrides
     from edpc_ray.policy import load_agent_set, network_of
     from edpc_ray.zero_shot import format_rows, game_for, record_episode, score_agent_set
 
@@ -293,8 +293,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 tree, weights = download_agent_set(uri, args.run, Path(tmp))
             except ValueError as err:
                 raise ConfigError(f"--run {args.run}: {err}") from err
-            sets = {k: parse_value(v) for k, v in (item.partition("=")[::2] for item in args.set)}
-            config, source = config_from_dict(tree, sets), f"MLflow run {args.run}"
+            config, source = config_from_dict(tree, parse_overrides(args.set)), f"MLflow run {args.run}"
         else:
             config, weights, source = load_config(args.config, args.set), Path(args.weights), args.weights
         try:
