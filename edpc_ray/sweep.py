@@ -16,7 +16,15 @@ from typing import Any
 
 from ray import tune
 
-from edpc_ray.config import ConfigError, RunConfig, config_from_dict, parse_value, without_preset
+from edpc_ray.config import (
+    ConfigError,
+    RunConfig,
+    config_from_dict,
+    explicit_paths,
+    parse_value,
+    preset_overrides,
+    without_preset,
+)
 from edpc_ray.results import check_record_matches, existing_record
 from edpc_ray.tracking import resolve_tracking_uri
 
@@ -30,7 +38,7 @@ def parse_grid(items: list[str]) -> dict[str, list[Any]]:
         key, sep, text = item.partition("=")
         if not sep or not key or not text:
             raise ConfigError(f"--grid expects key=v1,v2,..., got {item!r}")
-        grid[key.strip()] = [parse_value(v) for v in text.split(",")]
+        grid[key.strip()] = [parse_value(v, f"--grid {item} (value {v!r})") for v in text.split(",")]
     return grid
 
 
@@ -55,15 +63,22 @@ def _trial(params: dict[str, Any]) -> None:
     tune.report({"test_reward": summary["best_test_reward"], "run_id": summary["run_id"]})
 
 
-def run_sweep(
-    config: RunConfig, grid: dict[str, list[Any]], seeds: int = 1, overrides: list[str] | None = None
-) -> list[dict[str, Any]]:
-    """Run every grid point (x seeds) as a Tune trial; returns per trial its name, test reward and MLflow run.
+def sweep_points(
+    config: RunConfig,
+    grid: dict[str, list[Any]],
+    seeds: int = 1,
+    overrides: list[str] | None = None,
+    config_path: str | Path | None = None,
+) -> list[tuple[dict[str, Any], dict[str, Any], RunConfig]]:
+    """Every grid point (x seeds) as (base tree, point overrides, validated config); no Ray needed.
 
-    A point whose results record exists is not run: it is reported with the record's test reward.
+    ``config`` was loaded from ``config_path`` with the ``--set`` items ``overrides``. When the grid sweeps
+    ``algorithm``, each point takes its algorithm's preset, except for the fields the file or ``--set`` set
+    explicitly: those win over every swept algorithm's preset, exactly as in ``train --set algorithm=...``
+    (``--set evolution.population_size=3`` gives the K = 1 baselines K = 3). A combination the explicit
+    setting makes invalid (``--set learner.variant=maddpg`` with ``algorithm=edpc``: MLP nets and a curriculum)
+    fails here, naming the point; ``run_sweep`` prints every preset value an explicit setting overrides.
     """
-    import ray
-
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
     base = config.to_dict()
@@ -73,10 +88,42 @@ def run_sweep(
         base["storage_path"] = str(Path(config.storage_path).resolve())
     if config.results_dir and "://" not in config.results_dir:
         base["results_dir"] = str(Path(config.results_dir).resolve())
-    configs, skipped = [], []
+    explicit = explicit_paths(config_path, overrides)
+    points = []
     for point in grid_points(grid, seeds):
-        tree = without_preset(base) if "algorithm" in point else base  # each algorithm's own preset applies
-        configs.append((tree, point, config_from_dict(tree, point)))  # every point validated before any trial
+        tree = base
+        if "algorithm" in point:  # each algorithm's own preset applies, under what the user set explicitly
+            tree = without_preset(base, keep=explicit)
+        try:
+            point_config = config_from_dict(tree, point)
+        except ConfigError as err:
+            raise ConfigError(f"sweep point {trial_name(point)}: {err}") from None
+        points.append((tree, point, point_config))
+    return points
+
+
+def run_sweep(
+    config: RunConfig,
+    grid: dict[str, list[Any]],
+    seeds: int = 1,
+    overrides: list[str] | None = None,
+    config_path: str | Path | None = None,
+) -> list[dict[str, Any]]:
+    """Run every grid point (x seeds) as a Tune trial; returns per trial its name, test reward and MLflow run.
+
+    The points are those of ``sweep_points`` (all validated before any trial starts). A point whose results
+    record exists is not run: it is reported with the record's test reward.
+    """
+    import ray
+
+    configs = sweep_points(config, grid, seeds, overrides, config_path)
+    storage_path = configs[0][0]["storage_path"]  # resolved as every trial sees it
+    if "algorithm" in grid:
+        explicit = explicit_paths(config_path, overrides)
+        notes = {n: None for _, point, c in configs for n in preset_overrides(c, explicit - set(point))}
+        for note in notes:
+            print(f"[sweep] {note}", flush=True)
+    skipped = []
     for tree, point, point_config in list(configs):
         record = existing_record(point_config)
         if record is not None:
@@ -101,7 +148,7 @@ def run_sweep(
     tuner = tune.Tuner(
         tune.with_resources(lambda p: _trial(p["trial"]), factory),
         param_space=param_space,
-        run_config=tune.RunConfig(name=f"sweep-{config.name}", storage_path=base["storage_path"], verbose=1),
+        run_config=tune.RunConfig(name=f"sweep-{config.name}", storage_path=storage_path, verbose=1),
     )  # fmt: skip
     results = tuner.fit()
     out = []
