@@ -7,6 +7,7 @@ from the parent's actor to the child's actor: the controller only passes object 
 from __future__ import annotations
 
 import os
+import re
 from typing import Any
 
 import numpy as np
@@ -18,6 +19,8 @@ from edpc_ray.individual import AgentWeights, Individual, TrainReport
 from edpc_ray.storage import Storage
 
 NumpyAgent = dict[str, np.ndarray]
+LATEST = "latest.pt"
+STAGE_CHECKPOINT = re.compile(r"stage_(\d+)(_start)?\.pt")
 
 
 def to_numpy(agent: AgentWeights) -> NumpyAgent:
@@ -26,6 +29,37 @@ def to_numpy(agent: AgentWeights) -> NumpyAgent:
 
 def from_numpy(agent: NumpyAgent) -> AgentWeights:
     return {k: torch.from_numpy(np.array(v, copy=True)) for k, v in agent.items()}
+
+
+def stage_checkpoints(storage: Storage) -> list[str]:
+    """``stage_<s>.pt`` and ``stage_<s>_start.pt`` in ``storage``, newest first (end of s, start of s, end of s-1)."""
+    found = {name: m for name in storage.names() if (m := STAGE_CHECKPOINT.fullmatch(name))}
+    return sorted(found, key=lambda name: (int(found[name][1]), found[name][2] is None), reverse=True)
+
+
+def load_latest(storage: Storage) -> dict[str, Any] | None:
+    """The checkpoint an individual (re)starts from: ``latest.pt``, else the newest stage checkpoint that loads.
+
+    An unreadable ``latest.pt`` (truncated by a full disk or a copy cut short) must not keep the actor from
+    starting while a stage checkpoint is intact: ``--resume`` loads its stage checkpoint next, and a restart
+    mid-stage continues from the start of the stage rather than dying. The fallback is printed, naming both files.
+    Returns None when there is no ``latest.pt`` (a new individual).
+    """
+    if not storage.exists(LATEST):
+        return None
+    try:
+        return storage.load_torch(LATEST)
+    except Exception as err:  # torch.load: RuntimeError (zip), EOFError, UnpicklingError, ...; a named error later
+        problem = f"{storage.uri}/{LATEST} is unreadable ({type(err).__name__}: {err})"
+    for name in stage_checkpoints(storage):
+        try:
+            ckpt = storage.load_torch(name)
+        except Exception as err:
+            print(f"[edpc] warning: {storage.uri}/{name} is unreadable too ({type(err).__name__})", flush=True)
+            continue
+        print(f"[edpc] warning: {problem}; restored from {storage.uri}/{name} instead", flush=True)
+        return ckpt
+    raise RuntimeError(f"{problem}, and no stage checkpoint in {storage.uri} loads either")
 
 
 @ray.remote(max_restarts=-1, max_task_retries=-1)
@@ -38,8 +72,8 @@ class IndividualActor:
         self.storage = Storage(storage_uri).child(f"individual_{index}")
         self.index = index
         self.individual: Individual | None = None
-        if self.storage.exists("latest.pt"):
-            self._restore(self.storage.load_torch("latest.pt"))
+        if (ckpt := load_latest(self.storage)) is not None:
+            self._restore(ckpt)
 
     def _restore(self, ckpt: dict[str, Any]) -> None:
         self.individual = self._make(ckpt["n_agents"], ckpt["seed"])
@@ -78,7 +112,7 @@ class IndividualActor:
     def all_agent_weights(self) -> list[NumpyAgent]:
         return [self.agent_weights(k) for k in range(self.individual.n_agents)]
 
-    def checkpoint(self, name: str = "latest.pt") -> str:
+    def checkpoint(self, name: str = LATEST) -> str:
         ind = self.individual
         self.storage.save_torch(name, {"n_agents": ind.n_agents, "seed": ind.seed, "state": ind.checkpoint()})
         return f"{self.storage.uri}/{name}"

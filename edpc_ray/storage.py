@@ -6,8 +6,10 @@ Ray's own ``storage_path``: a checkpoint written by an actor on one node is read
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -35,16 +37,40 @@ class Storage:
         return f"{self.root.rstrip('/')}/{name}"
 
     def write_bytes(self, name: str, data: bytes) -> None:
+        """Write ``name`` whole or not at all: a crash mid-write leaves the previous version (or nothing)."""
         path = self._path(name)
         self.fs.create_dir(path.rsplit("/", 1)[0], recursive=True)
-        tmp = f"{path}.tmp"
-        with self.fs.open_output_stream(tmp) as f:
-            f.write(data)
-        self.fs.move(tmp, path)
+        tmp = f"{path}.tmp-{os.getpid()}"  # one writer per name, but a restarted actor may overlap its old self
+        try:
+            if isinstance(self.fs, pafs.LocalFileSystem):
+                with open(tmp, "wb") as f:
+                    f.write(data)
+                    f.flush()
+                    os.fsync(f.fileno())  # the bytes on disk before the rename makes them the file
+                os.replace(tmp, path)
+            else:  # object stores publish an object whole; the move is a copy on the server side
+                with self.fs.open_output_stream(tmp) as f:
+                    f.write(data)
+                self.fs.move(tmp, path)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                self.fs.delete_file(tmp)
+            raise
 
     def read_bytes(self, name: str) -> bytes:
         with self.fs.open_input_stream(self._path(name)) as f:
             return f.read()
+
+    def check_writable(self) -> None:
+        """Raise OSError unless a file can be written (and removed) in this directory; creates the directory."""
+        probe = f".write-check-{os.getpid()}"
+        self.write_bytes(probe, b"")
+        self.fs.delete_file(self._path(probe))
+
+    def names(self) -> list[str]:
+        """The file names directly in this directory (none when it does not exist)."""
+        infos = self.fs.get_file_info(pafs.FileSelector(self.root, allow_not_found=True))
+        return sorted(i.base_name for i in infos if i.type == pafs.FileType.File)
 
     def exists(self, name: str) -> bool:
         return self.fs.get_file_info(self._path(name)).type != pafs.FileType.NotFound

@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from edpc_ray.storage import Storage
@@ -92,6 +93,31 @@ def test_resume_after_stopping_the_driver_between_stages(tmp_path):
     assert Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")[
         "finished_stages"
     ] == [0, 1]
+
+
+def test_actor_with_a_truncated_latest_checkpoint_comes_back_from_its_stage_checkpoint(ray_local, tmp_path):
+    import ray
+
+    from edpc_ray.actors import IndividualActor
+
+    config = smoke_config(tmp_path).to_dict()
+    run = str(tmp_path / "run")
+    actor = IndividualActor.remote(config, run, 0)
+    ray.get(actor.start_stage.remote(0, 3, 5))
+    ray.get(actor.train.remote(16))
+    ray.get(actor.checkpoint.remote("stage_0.pt"))
+    at_stage_end = ray.get(actor.agent_weights.remote(0))
+    ray.get(actor.train.remote(16))
+    ray.kill(actor)
+    latest = tmp_path / "run" / "individual_0" / "latest.pt"
+    latest.write_bytes(latest.read_bytes()[:1000])  # a crash mid-write of a non-atomic writer
+    again = IndividualActor.remote(config, run, 0)
+    try:
+        fallback = ray.get(again.agent_weights.remote(0))
+        assert all(np.array_equal(fallback[k], at_stage_end[k]) for k in at_stage_end)
+        assert ray.get(again.restore.remote("stage_0.pt")) == 3  # what --resume asks of it
+    finally:
+        ray.kill(again)
 
 
 def test_bad_config_fails_with_the_dotted_path_before_anything_starts(tmp_path):
