@@ -9,18 +9,27 @@ Metric keys: ``train/stage<s>/ind<k>/{true_reward,reward,critic_loss,...}`` (ste
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+try:
+    import fcntl
+except ImportError:  # Windows: no lock; start runs on a fresh sqlite store one at a time there
+    fcntl = None
+
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 from mlflow.entities import Metric, Param
+from mlflow.exceptions import MlflowException
+from mlflow.protos.databricks_pb2 import RESOURCE_ALREADY_EXISTS, ErrorCode
 from mlflow.tracking import MlflowClient
 
 from edpc_ray.config import RunConfig
@@ -44,16 +53,53 @@ def _local_store(uri: str) -> Path | None:
     return Path(uri[len("sqlite:///") :]).parent if uri.startswith("sqlite:///") else None
 
 
+@contextlib.contextmanager
+def _sqlite_lock(tracking_uri: str) -> Iterator[None]:
+    """Holds an exclusive lock file beside a local sqlite store (``<db>.lock``); a no-op for other stores.
+
+    MLflow migrates a fresh sqlite file on first connect, and two processes migrating at once collide
+    ("duplicate column name", "No such index"): the second run of two started together died. Under this
+    lock the first process migrates and the others find the schema current.
+    """
+    if not tracking_uri.startswith("sqlite:///") or fcntl is None:
+        yield
+        return
+    db = Path(tracking_uri[len("sqlite:///") :])
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _client(tracking_uri: str) -> MlflowClient:
+    """A client whose store is connected (and, for a fresh sqlite file, migrated) under ``_sqlite_lock``."""
+    with _sqlite_lock(tracking_uri):
+        return MlflowClient(tracking_uri)  # the constructor opens (and migrates) the store
+
+
+def _experiment_id(client: MlflowClient, tracking_uri: str, name: str) -> str:
+    """The experiment's id, created on first use with an absolute artifact location; safe for concurrent starts."""
+    with _sqlite_lock(tracking_uri):
+        exp = client.get_experiment_by_name(name)
+        if exp is not None:
+            return exp.experiment_id
+        store = _local_store(tracking_uri)
+        location = (store / "mlartifacts" / name).resolve().as_uri() if store else None
+        try:
+            return client.create_experiment(name, artifact_location=location)
+        except MlflowException as err:  # a tracking server: another run created it first
+            if err.error_code != ErrorCode.Name(RESOURCE_ALREADY_EXISTS):
+                raise
+            return client.get_experiment_by_name(name).experiment_id
+
+
 def start_run(config: RunConfig, tracking_uri: str, run_name: str) -> str:
     """Create (or reuse) the experiment and a run with the flattened config as params; returns the run id."""
-    client = MlflowClient(tracking_uri)
-    exp = client.get_experiment_by_name(config.name)
-    if exp is None:
-        store = _local_store(tracking_uri)
-        location = (store / "mlartifacts" / config.name).resolve().as_uri() if store else None
-        exp_id = client.create_experiment(config.name, artifact_location=location)
-    else:
-        exp_id = exp.experiment_id
+    client = _client(tracking_uri)
+    exp_id = _experiment_id(client, tracking_uri, config.name)
     tags = {
         "algorithm": config.algorithm, "noise_rate": str(config.env.noise_rate),
         "n_agents_final": str(config.curriculum.stages[-1][0]), "seed": str(config.seed),

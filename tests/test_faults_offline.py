@@ -5,14 +5,18 @@ run is left RUNNING."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 import torch
+from mlflow.tracking import MlflowClient
 
 from edpc_ray.individual import Individual
 from edpc_ray.storage import Storage
-from tests.conftest import smoke_config
+from tests.conftest import ROOT, SMOKE, smoke_config
 
 
 def _checkpoint(config, n_agents: int, seed: int, episodes: int) -> dict:
@@ -81,3 +85,52 @@ def test_a_checkpoint_write_that_fails_leaves_the_previous_file_whole_and_no_tem
     monkeypatch.undo()
     assert torch.equal(storage.load_torch("latest.pt")["x"], torch.ones(3))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["latest.pt"]
+
+
+def _cli(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    return subprocess.run(
+        [sys.executable, "-m", "edpc_ray.main", "train", *args], cwd=tmp_path, env=env, capture_output=True,
+        text=True, timeout=180,
+    )  # fmt: skip
+
+
+def _statuses(db: Path, experiment: str) -> list[str]:
+    client = MlflowClient(f"sqlite:///{db}")
+    exp = client.get_experiment_by_name(experiment)
+    return [r.info.status for r in client.search_runs([exp.experiment_id])] if exp else []
+
+
+@pytest.mark.slow
+def test_two_runs_started_at_once_on_a_fresh_sqlite_store(tmp_path):
+    """Both processes import everything first, then create their run at the same instant (a file as the gun)."""
+    script = (
+        "import sys, time, pathlib\n"
+        "from edpc_ray.config import load_config\n"
+        "from edpc_ray.tracking import start_run\n"
+        "tmp, me = pathlib.Path(sys.argv[1]), sys.argv[2]\n"
+        f"config = load_config({str(SMOKE)!r}, [])\n"
+        "(tmp / f'ready{me}').touch()\n"
+        "while not (tmp / 'go').exists(): time.sleep(0.005)\n"
+        "print('run', start_run(config, f'sqlite:///{tmp / \"mlflow.db\"}', f'race{me}'))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    command = [sys.executable, "-c", script, str(tmp_path)]
+    procs = [
+        subprocess.Popen([*command, str(i)], env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        for i in range(2)
+    ]
+    try:
+        deadline = time.monotonic() + 120
+        while not all((tmp_path / f"ready{i}").exists() for i in range(2)) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        (tmp_path / "go").touch()
+        outs = [p.communicate(timeout=120)[0] for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert [p.returncode for p in procs] == [0, 0], "\n".join(o[-3000:] for o in outs)
+    assert _statuses(tmp_path / "mlflow.db", "smoke") == ["RUNNING", "RUNNING"]
