@@ -11,12 +11,17 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from edpc_ray.config import ConfigError, RunConfig, load_config
+
+if TYPE_CHECKING:
+    from edpc_ray.storage import Storage
 
 
 def _init_ray(num_cpus: int | None = None) -> bool:
@@ -49,40 +54,120 @@ def check_resources(config: RunConfig) -> None:
         raise ConfigError("individual.device is cuda but the Ray cluster has no GPU")
 
 
+def _check_writable(storage: Storage) -> None:
+    try:
+        storage.check_writable()
+    except OSError as err:
+        raise ConfigError(f"storage_path: {storage.uri} is not writable ({err})") from err
+
+
+def _resume_record(storage: Storage, resume: str) -> dict[str, Any]:
+    try:
+        record = storage.load_json("controller.json")
+    except (OSError, ValueError) as err:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise ConfigError(f"--resume {resume}: {storage.uri}/controller.json is unreadable ({err})") from err
+    if not (isinstance(record, dict) and isinstance(record.get("finished_stages"), list) and record.get("run_id")):
+        raise ConfigError(f"--resume {resume}: {storage.uri}/controller.json is not a run record "
+                          "(it needs finished_stages and run_id)")  # fmt: skip
+    return record
+
+
+def check_storage(
+    config: RunConfig, resume: str | None = None, tracking_uri: str = ""
+) -> tuple[Storage, dict[str, Any] | None]:
+    """Fail (ConfigError) before Ray starts and before an MLflow run is made when the checkpoints cannot be
+    written or, for ``--resume``, read: the run's ``controller.json`` and each individual's last stage checkpoint.
+
+    Returns the folder the run's checkpoints go under (the experiment's for a new run, the run's own for a resume)
+    and, for a resume, the run's record. A resume refused here marks its MLflow run FAILED: it exists, and its
+    driver is gone (else it would not be resumed).
+    """
+    from edpc_ray.storage import Storage
+
+    root = Storage(config.storage_path).child(config.name)
+    if not resume:
+        _check_writable(root)
+        return root, None
+    storage = root.child(resume)
+    if not storage.exists("controller.json"):
+        raise ConfigError(f"--resume {resume}: no checkpoint at {storage.uri}/controller.json")
+    try:
+        record = _resume_record(storage, resume)
+        done = len(record["finished_stages"])
+        for k in range(config.evolution.population_size) if done else ():
+            name = f"individual_{k}/stage_{done - 1}.pt"
+            try:
+                storage.load_torch(name)
+            except Exception as err:  # torch.load raises RuntimeError, EOFError, pickle errors, ...
+                raise ConfigError(f"--resume {resume}: {storage.uri}/{name} is unreadable ({err})") from err
+        _check_writable(storage)
+    except ConfigError as err:
+        if tracking_uri:
+            _end_run(tracking_uri, resume, "FAILED", err)
+        raise
+    return storage, record
+
+
+def _end_run(tracking_uri: str, run_id: str, status: str, err: BaseException | None = None) -> None:
+    """Mark the MLflow run ended; a failure to do so is printed, never raised over the run's own error."""
+    from edpc_ray.tracking import finish_run
+
+    try:
+        finish_run(tracking_uri, run_id, status, reason=f"{type(err).__name__}: {err}" if err else "")
+    except Exception as mark_err:
+        print(f"[edpc] warning: could not mark MLflow run {run_id} {status}: {mark_err}", file=sys.stderr, flush=True)
+
+
+def _exit_on_sigterm() -> None:
+    """SIGTERM (``kill``, ``ray job stop``, a pod deletion) exits through the ``finally`` blocks: the MLflow run is
+    marked KILLED and a local Ray is shut down (Python's default would end the process on the spot)."""
+
+    def handler(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
+
+
 def run_training(
     config: RunConfig, *, resume: str | None = None, run_dir: str | None = None
 ) -> dict[str, Any]:
-    """One run on the current Ray cluster (initialise Ray first). Returns the controller's summary."""
+    """One run on the current Ray cluster (initialise Ray first). Returns the controller's summary.
+
+    Once the MLflow run exists every way out marks it: FINISHED, KILLED (Ctrl-C, SIGTERM) or FAILED.
+    """
     import ray
 
     from edpc_ray.actors import EDPCController
-    from edpc_ray.storage import Storage
-    from edpc_ray.tracking import finish_run, resolve_tracking_uri, start_run
+    from edpc_ray.tracking import reopen_run, resolve_tracking_uri, start_run
 
-    check_resources(config)
     tracking_uri = resolve_tracking_uri(config.tracking_uri)
-    root = Storage(config.storage_path).child(config.name)
-    if resume:
-        storage = root.child(resume)
-        if not storage.exists("controller.json"):
-            raise ConfigError(f"--resume {resume}: no checkpoint at {storage.uri}/controller.json")
-        run_id = storage.load_json("controller.json")["run_id"]
+    storage, record = check_storage(config, resume, tracking_uri)
+    check_resources(config)
+    if record is not None:
+        run_id = record["run_id"]
+        reopen_run(tracking_uri, run_id)
     else:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         run_name = f"{config.algorithm}-sigma{config.env.noise_rate:g}-seed{config.seed}-{stamp}"
         run_id = start_run(config, tracking_uri, run_name)
-        storage = root.child(run_id)
-        storage.save_json("config.json", config.to_dict())
-    print(f"[edpc] run {run_id}: checkpoints in {storage.uri}; MLflow at {tracking_uri}", flush=True)
-    controller = EDPCController.remote(config.to_dict(), storage.uri, run_id, tracking_uri)
+        storage = storage.child(run_id)
     try:
-        summary = ray.get(controller.run.remote(resume=bool(resume)))
-    except BaseException:
-        finish_run(tracking_uri, run_id, "FAILED")
+        if record is None:
+            storage.save_json("config.json", config.to_dict())
+        print(f"[edpc] run {run_id}: checkpoints in {storage.uri}; MLflow at {tracking_uri}", flush=True)
+        controller = EDPCController.remote(config.to_dict(), storage.uri, run_id, tracking_uri)
+        try:
+            summary = ray.get(controller.run.remote(resume=bool(resume)))
+        finally:
+            ray.kill(controller)
+    except (KeyboardInterrupt, SystemExit) as err:
+        _end_run(tracking_uri, run_id, "KILLED", err)
         raise
-    finally:
-        ray.kill(controller)
-    finish_run(tracking_uri, run_id, "FINISHED")
+    except BaseException as err:
+        _end_run(tracking_uri, run_id, "FAILED", err)
+        raise
+    _end_run(tracking_uri, run_id, "FINISHED")
     summary.update(run_id=run_id, tracking_uri=tracking_uri, run_dir=storage.uri)
     return summary
 
@@ -102,7 +187,11 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     config = _config_of_run(args) if args.resume and not args.config else load_config(args.config, args.set)
+    from edpc_ray.tracking import resolve_tracking_uri
+
+    check_storage(config, args.resume, resolve_tracking_uri(config.tracking_uri))  # before Ray starts
     started = _init_ray()
+    _exit_on_sigterm()
     try:
         print_summary(run_training(config, resume=args.resume))
     finally:

@@ -35,6 +35,7 @@ from mlflow.tracking import MlflowClient
 from edpc_ray.config import RunConfig
 
 MAX_BATCH = 900  # MLflow accepts at most 1000 metrics per log_batch
+FAILURE_TAG = "failure"  # why a run ended FAILED or KILLED
 
 
 def resolve_tracking_uri(config_uri: str = "") -> str:
@@ -107,18 +108,38 @@ def start_run(config: RunConfig, tracking_uri: str, run_name: str) -> str:
     }  # fmt: skip
     run = client.create_run(exp_id, run_name=run_name, tags=tags)
     run_id = run.info.run_id
-    params = [Param(k, str(v)[:6000]) for k, v in config.flat().items()]
-    for i in range(0, len(params), 90):
-        client.log_batch(run_id, params=params[i : i + 90])
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "config.json"
-        path.write_text(json.dumps(config.to_dict(), indent=1, default=list))
-        client.log_artifact(run_id, str(path))
+    try:
+        params = [Param(k, str(v)[:6000]) for k, v in config.flat().items()]
+        for i in range(0, len(params), 90):
+            client.log_batch(run_id, params=params[i : i + 90])
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "config.json"
+            path.write_text(json.dumps(config.to_dict(), indent=1, default=list))
+            client.log_artifact(run_id, str(path))
+    except BaseException as err:  # the run exists: it must not stay RUNNING
+        client.set_tag(run_id, FAILURE_TAG, f"{type(err).__name__}: {err}"[:5000])
+        client.set_terminated(run_id, "KILLED" if isinstance(err, (KeyboardInterrupt, SystemExit)) else "FAILED")
+        raise
     return run_id
 
 
-def finish_run(tracking_uri: str, run_id: str, status: str) -> None:
-    MlflowClient(tracking_uri).set_terminated(run_id, status)
+def finish_run(tracking_uri: str, run_id: str, status: str, reason: str = "") -> None:
+    """End a run: FINISHED, FAILED or KILLED, with the reason as the ``failure`` tag. Never creates a store."""
+    db = tracking_uri[len("sqlite:///") :] if tracking_uri.startswith("sqlite:///") else None
+    if db and not Path(db).exists():
+        raise FileNotFoundError(f"no MLflow store at {tracking_uri}")
+    client = MlflowClient(tracking_uri)
+    if reason:
+        client.set_tag(run_id, FAILURE_TAG, reason[:5000])
+    client.set_terminated(run_id, status)
+
+
+def reopen_run(tracking_uri: str, run_id: str) -> None:
+    """Mark a resumed run RUNNING again (its last attempt left it KILLED or FAILED) and drop the old reason."""
+    client = MlflowClient(tracking_uri)
+    if FAILURE_TAG in client.get_run(run_id).data.tags:
+        client.delete_tag(run_id, FAILURE_TAG)
+    client.update_run(run_id, status="RUNNING")
 
 
 class StageLogger:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mlflow.tracking import MlflowClient
 
 from edpc_ray.storage import Storage
 from tests.conftest import SMOKE, smoke_config
@@ -69,6 +70,14 @@ def _cli(args: list[str], cwd: Path) -> subprocess.Popen:
     )  # fmt: skip
 
 
+def _mlflow(tmp_path: Path) -> MlflowClient:
+    return MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+
+
+def _steps(client: MlflowClient, run_id: str, key: str) -> list[int]:
+    return [m.step for m in client.get_metric_history(run_id, key)]
+
+
 def test_resume_after_stopping_the_driver_between_stages(tmp_path):
     sets = ["--set", f"tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", "--set", f"storage_path={tmp_path / 'runs'}",
             "--set", "name=resumetest", "--set", "curriculum.stage_episodes=[64, 64]"]  # fmt: skip
@@ -83,6 +92,7 @@ def test_resume_after_stopping_the_driver_between_stages(tmp_path):
     run_id = re.search(r"\[edpc\] run (\w+):", "".join(out)).group(1)
     controller = Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")
     assert controller["finished_stages"] == [0]
+    assert _mlflow(tmp_path).get_run(run_id).info.status == "KILLED"
 
     second = _cli(["train", "--resume", run_id, *sets], tmp_path)
     text, _ = second.communicate(timeout=300)
@@ -93,6 +103,38 @@ def test_resume_after_stopping_the_driver_between_stages(tmp_path):
     assert Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")[
         "finished_stages"
     ] == [0, 1]
+    assert _mlflow(tmp_path).get_run(run_id).info.status == "FINISHED"
+
+
+def test_sigterm_marks_the_run_killed(tmp_path):
+    sets = ["--set", f"tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", "--set", f"storage_path={tmp_path / 'runs'}",
+            "--set", "name=termtest", "--set", "curriculum.stage_episodes=[640, 64]"]  # fmt: skip
+    proc = _cli(["train", "--config", str(SMOKE), *sets], tmp_path)
+    out: list[str] = []
+    reader = threading.Thread(target=lambda: out.extend(proc.stdout), daemon=True)
+    reader.start()
+    _wait_for(lambda: any("stage 1/2 N=3 ind 2:" in line for line in out), 240, "training to start")
+    proc.send_signal(signal.SIGTERM)  # `kill`, `ray job stop`, a Kubernetes pod deletion
+    assert proc.wait(timeout=60) != 0
+    reader.join(timeout=10)
+    run_id = re.search(r"\[edpc\] run (\w+):", "".join(out)).group(1)
+    assert _mlflow(tmp_path).get_run(run_id).info.status == "KILLED", "".join(out)[-3000:]
+
+
+def test_a_failure_after_the_mlflow_run_is_created_marks_it_failed(ray_local, tmp_path, monkeypatch):
+    from edpc_ray.main import run_training
+
+    config = smoke_config(tmp_path, "name=failtest")
+
+    def disk_full(self, name, obj):
+        raise OSError(f"no space left writing {name}")
+
+    monkeypatch.setattr(Storage, "save_json", disk_full)
+    with pytest.raises(OSError, match="no space left"):
+        run_training(config)
+    client = _mlflow(tmp_path)
+    runs = client.search_runs([client.get_experiment_by_name("failtest").experiment_id])
+    assert [r.info.status for r in runs] == ["FAILED"]
 
 
 def test_actor_with_a_truncated_latest_checkpoint_comes_back_from_its_stage_checkpoint(ray_local, tmp_path):

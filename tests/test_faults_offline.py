@@ -103,6 +103,36 @@ def _statuses(db: Path, experiment: str) -> list[str]:
 
 
 @pytest.mark.slow
+def test_unwritable_storage_fails_before_ray_and_leaves_no_running_run(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("storage_path below a regular file cannot be created, not even by root")
+    db = tmp_path / "mlflow.db"
+    proc = _cli(tmp_path, "--config", str(SMOKE), "--set", f"tracking_uri=sqlite:///{db}",
+                "--set", f"storage_path={blocker / 'runs'}")  # fmt: skip
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "not writable" in proc.stderr and str(blocker / "runs") in proc.stderr
+    assert "Started a local Ray" not in proc.stdout + proc.stderr
+    assert "RUNNING" not in _statuses(db, "smoke")
+
+
+@pytest.mark.slow
+def test_resume_with_a_corrupt_controller_record_fails_before_ray_and_marks_the_run_failed(tmp_path):
+    from edpc_ray.tracking import start_run
+
+    db = tmp_path / "mlflow.db"
+    config = smoke_config(tmp_path, "name=corrupt")
+    run_id = start_run(config, f"sqlite:///{db}", "corrupt")  # a run whose driver was killed: still RUNNING
+    run_dir = Storage(config.storage_path).child("corrupt", run_id)
+    run_dir.save_json("config.json", config.to_dict())
+    run_dir.write_bytes("controller.json", b'{"finished_stages": [0], "run_')
+    proc = _cli(tmp_path, "--resume", run_id, "--set", f"storage_path={tmp_path / 'runs'}", "--set", "name=corrupt")
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "controller.json" in proc.stderr
+    assert "Started a local Ray" not in proc.stdout + proc.stderr
+    assert MlflowClient(f"sqlite:///{db}").get_run(run_id).info.status == "FAILED"
+
+
+@pytest.mark.slow
 def test_two_runs_started_at_once_on_a_fresh_sqlite_store(tmp_path):
     """Both processes import everything first, then create their run at the same instant (a file as the gun)."""
     script = (
