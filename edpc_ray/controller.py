@@ -74,6 +74,8 @@ class Controller:
             self.record = self.storage.load_json("controller.json")
             done = len(self.record["finished_stages"])
             first = done
+            if self.log:
+                self.log.resume(self._finished_episodes())
             if done:
                 ray.get([a.restore.remote(f"stage_{done - 1}.pt") for a in self.actors])
                 self.say(f"resuming after stage {done}/{len(self.stages)}")
@@ -94,15 +96,24 @@ class Controller:
             self.record["lineage"].append(None)
         else:
             self._breed(s, seeds)
-        self._train(s, n_agents, episodes)
+        trained = self._train(s, n_agents, episodes)
         if self.log:
             self.log.stage_end(s)
         ray.get([a.checkpoint.remote(f"stage_{s}.pt") for a in self.actors])
         self.record["finished_stages"].append(s)
+        self.record.setdefault("stage_episodes", []).append(trained)  # where the run's metric step resumes
         self.storage.save_json("controller.json", self.record)  # commit point of the stage
         self.say(f"stage {s + 1}/{len(self.stages)} finished and checkpointed")
 
-    def _train(self, s: int, n_agents: int, episodes: int) -> None:
+    def _finished_episodes(self) -> int:
+        """Episodes of the finished stages: recorded, or (a record from before the count) as configured."""
+        if "stage_episodes" in self.record:
+            return sum(self.record["stage_episodes"])
+        b = self.config.individual.n_envs
+        return sum(math.ceil(self.stages[s][1] / b) * b for s in self.record["finished_stages"])
+
+    def _train(self, s: int, n_agents: int, episodes: int) -> int:
+        """Train every individual for ``episodes`` (whole rounds of games); returns the episodes trained."""
         c = self.config
         chunk = max(
             c.individual.n_envs,
@@ -126,6 +137,7 @@ class Controller:
                         f"reward noisy {r.mean_reward:8.2f} true {r.mean_true_reward:8.2f}  "
                         f"{r.env_steps_per_s:7.0f} steps/s {r.updates_per_s:5.1f} upd/s  ETA {_fmt_eta(eta)}"
                     )
+        return done
 
     def _breed(self, s: int, seeds: list[int]) -> None:
         """Algorithm 1 lines 4-14: validate, select, mutate, merge, ship the agents actor to actor."""

@@ -5,6 +5,12 @@ the run, and logs the config; the controller actor alone writes the stage metric
 Metric keys: ``train/stage<s>/ind<k>/{true_reward,reward,critic_loss,...}`` (step = episodes in the stage),
 ``train/true_reward`` (step = episodes in the run, mean over individuals), ``validate/stage<s>/ind<k>/...``,
 ``evolution/stage<s>/...``, ``test/mean_reward`` (the chosen set, plottable against the ``noise_rate`` param).
+
+After ``--resume`` the run-level step continues: stage s starts at the episodes of the finished stages (kept in
+``controller.json``). The stage a crash interrupted is re-trained from the last stage checkpoint, and a (key, step)
+is logged once: a point at or below the highest step a key already has in the run is dropped (the first write
+wins). The crashed attempt's partial curve stays and the re-trained stage adds the steps beyond it; with the same
+seeds and checkpoint the re-trained points repeat the dropped ones.
 """
 
 from __future__ import annotations
@@ -151,10 +157,22 @@ class StageLogger:
         self.curves: dict[int, dict[int, list[tuple[int, float, float]]]] = {}
         self.run_episodes = 0
         self.stage_offset: dict[int, int] = {}
+        self.last_step: dict[str, int] = {}  # highest step logged per key: each (key, step) is logged once
+
+    def resume(self, run_episodes: int) -> None:
+        """Continue a run: its step from ``run_episodes`` (the finished stages'), after the points it already has."""
+        self.run_episodes = run_episodes
+        for key in self.client.get_run(self.run_id).data.metrics:
+            history = self.client.get_metric_history(self.run_id, key)
+            self.last_step[key] = max((m.step for m in history), default=-1)
 
     def _log(self, metrics: list[tuple[str, float, int]]) -> None:
         now = int(time.time() * 1000)
-        batch = [Metric(k, float(v), now, int(step)) for k, v, step in metrics if np.isfinite(v)]
+        batch = []
+        for k, v, step in metrics:
+            if np.isfinite(v) and int(step) > self.last_step.get(k, -1):
+                self.last_step[k] = int(step)
+                batch.append(Metric(k, float(v), now, int(step)))
         for i in range(0, len(batch), MAX_BATCH):
             self.client.log_batch(self.run_id, metrics=batch[i : i + MAX_BATCH])
 

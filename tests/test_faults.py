@@ -78,21 +78,25 @@ def _steps(client: MlflowClient, run_id: str, key: str) -> list[int]:
     return [m.step for m in client.get_metric_history(run_id, key)]
 
 
-def test_resume_after_stopping_the_driver_between_stages(tmp_path):
+def test_resume_after_stopping_the_driver_mid_stage(tmp_path):
+    """Ctrl-C in stage 2 marks the run KILLED; --resume re-trains stage 2 from the stage-1 checkpoint and the run's
+    metric steps continue (stage 2 starts at stage 1's 64 episodes), with each (key, step) logged once."""
     sets = ["--set", f"tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", "--set", f"storage_path={tmp_path / 'runs'}",
             "--set", "name=resumetest", "--set", "curriculum.stage_episodes=[64, 64]"]  # fmt: skip
     first = _cli(["train", "--config", str(SMOKE), *sets], tmp_path)
     out: list[str] = []
     reader = threading.Thread(target=lambda: out.extend(first.stdout), daemon=True)
     reader.start()
-    _wait_for(lambda: any("stage 1/2 finished" in line for line in out), 240, "stage 1 to finish")
+    _wait_for(lambda: any("stage 2/2 N=6 ind 2: 32/64" in line for line in out), 240, "half of stage 2")
     first.send_signal(signal.SIGINT)  # Ctrl-C: the driver stops, its local Ray shuts down
     assert first.wait(timeout=60) != 0
     reader.join(timeout=10)
     run_id = re.search(r"\[edpc\] run (\w+):", "".join(out)).group(1)
     controller = Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")
     assert controller["finished_stages"] == [0]
-    assert _mlflow(tmp_path).get_run(run_id).info.status == "KILLED"
+    client = _mlflow(tmp_path)
+    assert client.get_run(run_id).info.status == "KILLED"
+    assert _steps(client, run_id, "train/stage2/ind0/true_reward")[:2] == [16, 32]  # the partial stage was logged
 
     second = _cli(["train", "--resume", run_id, *sets], tmp_path)
     text, _ = second.communicate(timeout=300)
@@ -100,10 +104,16 @@ def test_resume_after_stopping_the_driver_between_stages(tmp_path):
     assert "resuming after stage 1/2" in text
     assert "stage 1/2 N=3" not in text  # stage 1 was not trained again
     assert "stage 2/2 finished" in text and "chosen agent set" in text
-    assert Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")[
-        "finished_stages"
-    ] == [0, 1]
-    assert _mlflow(tmp_path).get_run(run_id).info.status == "FINISHED"
+    record = Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")
+    assert record["finished_stages"] == [0, 1]
+    assert client.get_run(run_id).info.status == "FINISHED"
+    assert _steps(client, run_id, "train/true_reward") == [16, 32, 48, 64, 80, 96, 112, 128]
+    assert _steps(client, run_id, "train/n_agents") == [16, 32, 48, 64, 80, 96, 112, 128]
+    for k in range(3):
+        assert _steps(client, run_id, f"train/stage2/ind{k}/true_reward") == [16, 32, 48, 64]
+        assert _steps(client, run_id, f"train/stage2/ind{k}/critic_loss") == [16, 32, 48, 64]
+        assert _steps(client, run_id, f"validate/stage1/ind{k}/fitness") == [0]
+    assert _steps(client, run_id, "validate/mean_fitness") == [1]
 
 
 def test_sigterm_marks_the_run_killed(tmp_path):
@@ -170,4 +180,3 @@ def test_bad_config_fails_with_the_dotted_path_before_anything_starts(tmp_path):
     assert proc.returncode == 2
     assert "evolution.mutation_prob must be in [0.0, 1.0]" in proc.stderr
     assert not (tmp_path / "mlflow.db").exists() and "Started a local Ray" not in proc.stderr
-
