@@ -16,7 +16,9 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -112,34 +114,108 @@ def _record_problem(record: Any, n_stages: int) -> str | None:
     return None
 
 
+def _check_writable(storage: Storage) -> None:
+    try:
+        storage.check_writable()
+    except OSError as err:
+        raise ConfigError(f"storage_path: {storage.uri} is not writable ({err})") from err
+
+
+def check_storage(
+    config: RunConfig, resume: str | None = None, tracking_uri: str = ""
+) -> tuple[Storage, dict[str, Any] | None]:
+    """Fail before Ray starts and before an MLflow run is made when the checkpoints cannot be written or, for
+    ``--resume``, read: the run id, the run's ``controller.json`` and each individual's last stage checkpoint.
+
+    Returns the folder the run's checkpoints go under (the experiment's for a new run, the run's own for a resume)
+    and, for a resume, the run's record. A resume refused once its run folder is found marks its MLflow run
+    FAILED: it exists, and its driver is gone (else it would not be resumed).
+    """
+    root = Storage(config.storage_path).child(config.name)
+    if resume is None:  # "" is refused below, not taken for "no resume"
+        _check_writable(root)
+        return root, None
+    check_run_id(resume)
+    storage = root.child(resume)
+    if not storage.exists("controller.json"):  # no run folder: nothing to mark
+        raise ConfigError(f"--resume {resume}: no checkpoint at {storage.uri_of('controller.json')} "
+                          "(set name= and storage_path= of the run)")  # fmt: skip
+    try:
+        storage, _ = resume_point(config, resume)  # the record checked
+        record = storage.load_json("controller.json")
+        done = len(record["finished_stages"])
+        for k in range(config.evolution.population_size) if done else ():
+            name = f"individual_{k}/stage_{done - 1}.pt"
+            try:
+                storage.load_torch(name)
+            except Exception as err:  # CheckpointError, and whatever else torch.load raises
+                raise ConfigError(f"--resume {resume}: {storage.uri}/{name} is unreadable ({err})") from err
+        _check_writable(storage)
+    except (ConfigError, StorageError) as err:
+        if tracking_uri:  # the folder's name is the MLflow run id
+            _end_run(tracking_uri, resume, "FAILED", err)
+        raise
+    return storage, record
+
+
+def _end_run(tracking_uri: str, run_id: str, status: str, err: BaseException | None = None) -> None:
+    """Mark the MLflow run ended; a failure to do so is printed, never raised over the run's own error."""
+    from edpc_ray.tracking import finish_run
+
+    try:
+        finish_run(tracking_uri, run_id, status, reason=f"{type(err).__name__}: {err}" if err else "")
+    except Exception as mark_err:
+        print(f"[edpc] warning: could not mark MLflow run {run_id} {status}: {mark_err}", file=sys.stderr, flush=True)
+
+
+def _exit_on_sigterm() -> None:
+    """SIGTERM (``kill``, ``ray job stop``, a pod deletion) exits through the ``finally`` blocks: the MLflow run is
+    marked KILLED and a local Ray is shut down (Python's default would end the process on the spot)."""
+
+    def handler(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
+
+
 def run_training(config: RunConfig, *, resume: str | None = None, run_dir: str | None = None) -> dict[str, Any]:
-    """One run on the current Ray cluster (initialise Ray first). Returns the controller's summary."""
+    """One run on the current Ray cluster (initialise Ray first). Returns the controller's summary.
+
+    Once the MLflow run exists every way out marks it: FINISHED, KILLED (Ctrl-C, SIGTERM) or FAILED.
+    """
     import ray
 
     from edpc_ray.actors import EDPCController
-    from edpc_ray.tracking import finish_run, resolve_tracking_uri, start_run
+    from edpc_ray.tracking import reopen_run, resolve_tracking_uri, start_run
 
-    check_resources(config)
     tracking_uri = resolve_tracking_uri(config.tracking_uri)
-    root = Storage(config.storage_path).child(config.name)
-    if resume is not None:  # "" is refused, not taken for "no resume"
-        storage, run_id = resume_point(config, resume)
+    storage, record = check_storage(config, resume, tracking_uri)
+    check_resources(config)
+    if record is not None:
+        run_id = record["run_id"]
+        reopen_run(tracking_uri, run_id)
     else:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         run_name = f"{config.algorithm}-sigma{config.env.noise_rate:g}-seed{config.seed}-{stamp}"
         run_id = start_run(config, tracking_uri, run_name)
-        storage = root.child(run_id)
-        storage.save_json("config.json", config.to_dict())
-    print(f"[edpc] run {run_id}: checkpoints in {storage.uri}; MLflow at {tracking_uri}", flush=True)
-    controller = EDPCController.remote(config.to_dict(), storage.uri, run_id, tracking_uri)
+        storage = storage.child(run_id)
     try:
-        summary = ray.get(controller.run.remote(resume=resume is not None))
-    except BaseException:
-        finish_run(tracking_uri, run_id, "FAILED")
+        if record is None:
+            storage.save_json("config.json", config.to_dict())
+        print(f"[edpc] run {run_id}: checkpoints in {storage.uri}; MLflow at {tracking_uri}", flush=True)
+        controller = EDPCController.remote(config.to_dict(), storage.uri, run_id, tracking_uri)
+        try:
+            summary = ray.get(controller.run.remote(resume=record is not None))
+        finally:
+            ray.kill(controller)
+    except (KeyboardInterrupt, SystemExit) as err:
+        _end_run(tracking_uri, run_id, "KILLED", err)
         raise
-    finally:
-        ray.kill(controller)
-    finish_run(tracking_uri, run_id, "FINISHED")
+    except BaseException as err:
+        _end_run(tracking_uri, run_id, "FAILED", err)
+        raise
+    _end_run(tracking_uri, run_id, "FINISHED")
     summary.update(run_id=run_id, tracking_uri=tracking_uri, run_dir=storage.uri)
     record_result(config, summary)
     return summary
@@ -193,12 +269,15 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.resume is not None:
         check_run_id(args.resume)
     config = _config_of_run(args) if args.resume and not args.config else load_config(args.config, args.set)
-    if args.resume is not None:
-        resume_point(config, args.resume)  # a missing or corrupt controller.json fails here, before Ray starts
+    from edpc_ray.tracking import resolve_tracking_uri
+
+    # before Ray starts: the run id, a missing or corrupt controller.json or stage checkpoint, unwritable storage
+    check_storage(config, args.resume, resolve_tracking_uri(config.tracking_uri))
     check_replay_memory(config)
     if skip_recorded(config):
         return 0
     started = _init_ray()
+    _exit_on_sigterm()
     try:
         print_summary(run_training(config, resume=args.resume))
     finally:

@@ -5,27 +5,43 @@ the run, and logs the config; the controller actor alone writes the stage metric
 Metric keys: ``train/stage<s>/ind<k>/{true_reward,reward,critic_loss,...}`` (step = episodes in the stage),
 ``train/true_reward`` (step = episodes in the run, mean over individuals), ``validate/stage<s>/ind<k>/...``,
 ``evolution/stage<s>/...``, ``test/mean_reward`` (the chosen set, plottable against the ``noise_rate`` param).
+
+After ``--resume`` the run-level step continues: stage s starts at the episodes of the finished stages (kept in
+``controller.json``). The stage a crash interrupted is re-trained from the last stage checkpoint, and a (key, step)
+is logged once: a point at or below the highest step a key already has in the run is dropped (the first write
+wins). The crashed attempt's partial curve stays and the re-trained stage adds the steps beyond it; with the same
+seeds and checkpoint the re-trained points repeat the dropped ones.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+try:
+    import fcntl
+except ImportError:  # Windows: no lock; start runs on a fresh sqlite store one at a time there
+    fcntl = None
+
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 from mlflow.entities import Metric, Param
+from mlflow.exceptions import MlflowException
+from mlflow.protos.databricks_pb2 import RESOURCE_ALREADY_EXISTS, ErrorCode
 from mlflow.tracking import MlflowClient
 
 from edpc_ray.config import RunConfig
 
 MAX_BATCH = 900  # MLflow accepts at most 1000 metrics per log_batch
+FAILURE_TAG = "failure"  # why a run ended FAILED or KILLED
 
 
 def resolve_tracking_uri(config_uri: str = "") -> str:
@@ -44,16 +60,53 @@ def _local_store(uri: str) -> Path | None:
     return Path(uri[len("sqlite:///") :]).parent if uri.startswith("sqlite:///") else None
 
 
+@contextlib.contextmanager
+def _sqlite_lock(tracking_uri: str) -> Iterator[None]:
+    """Holds an exclusive lock file beside a local sqlite store (``<db>.lock``); a no-op for other stores.
+
+    MLflow migrates a fresh sqlite file on first connect, and two processes migrating at once collide
+    ("duplicate column name", "No such index"): the second run of two started together died. Under this
+    lock the first process migrates and the others find the schema current.
+    """
+    if not tracking_uri.startswith("sqlite:///") or fcntl is None:
+        yield
+        return
+    db = Path(tracking_uri[len("sqlite:///") :])
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _client(tracking_uri: str) -> MlflowClient:
+    """A client whose store is connected (and, for a fresh sqlite file, migrated) under ``_sqlite_lock``."""
+    with _sqlite_lock(tracking_uri):
+        return MlflowClient(tracking_uri)  # the constructor opens (and migrates) the store
+
+
+def _experiment_id(client: MlflowClient, tracking_uri: str, name: str) -> str:
+    """The experiment's id, created on first use with an absolute artifact location; safe for concurrent starts."""
+    with _sqlite_lock(tracking_uri):
+        exp = client.get_experiment_by_name(name)
+        if exp is not None:
+            return exp.experiment_id
+        store = _local_store(tracking_uri)
+        location = (store / "mlartifacts" / name).resolve().as_uri() if store else None
+        try:
+            return client.create_experiment(name, artifact_location=location)
+        except MlflowException as err:  # a tracking server: another run created it first
+            if err.error_code != ErrorCode.Name(RESOURCE_ALREADY_EXISTS):
+                raise
+            return client.get_experiment_by_name(name).experiment_id
+
+
 def start_run(config: RunConfig, tracking_uri: str, run_name: str) -> str:
     """Create (or reuse) the experiment and a run with the flattened config as params; returns the run id."""
-    client = MlflowClient(tracking_uri)
-    exp = client.get_experiment_by_name(config.name)
-    if exp is None:
-        store = _local_store(tracking_uri)
-        location = (store / "mlartifacts" / config.name).resolve().as_uri() if store else None
-        exp_id = client.create_experiment(config.name, artifact_location=location)
-    else:
-        exp_id = exp.experiment_id
+    client = _client(tracking_uri)
+    exp_id = _experiment_id(client, tracking_uri, config.name)
     tags = {
         "algorithm": config.algorithm, "noise_rate": str(config.env.noise_rate),
         "n_agents_final": str(config.curriculum.stages[-1][0]), "seed": str(config.seed),
@@ -61,18 +114,38 @@ def start_run(config: RunConfig, tracking_uri: str, run_name: str) -> str:
     }  # fmt: skip
     run = client.create_run(exp_id, run_name=run_name, tags=tags)
     run_id = run.info.run_id
-    params = [Param(k, str(v)[:6000]) for k, v in config.flat().items()]
-    for i in range(0, len(params), 90):
-        client.log_batch(run_id, params=params[i : i + 90])
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "config.json"
-        path.write_text(json.dumps(config.to_dict(), indent=1, default=list))
-        client.log_artifact(run_id, str(path))
+    try:
+        params = [Param(k, str(v)[:6000]) for k, v in config.flat().items()]
+        for i in range(0, len(params), 90):
+            client.log_batch(run_id, params=params[i : i + 90])
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "config.json"
+            path.write_text(json.dumps(config.to_dict(), indent=1, default=list))
+            client.log_artifact(run_id, str(path))
+    except BaseException as err:  # the run exists: it must not stay RUNNING
+        client.set_tag(run_id, FAILURE_TAG, f"{type(err).__name__}: {err}"[:5000])
+        client.set_terminated(run_id, "KILLED" if isinstance(err, (KeyboardInterrupt, SystemExit)) else "FAILED")
+        raise
     return run_id
 
 
-def finish_run(tracking_uri: str, run_id: str, status: str) -> None:
-    MlflowClient(tracking_uri).set_terminated(run_id, status)
+def finish_run(tracking_uri: str, run_id: str, status: str, reason: str = "") -> None:
+    """End a run: FINISHED, FAILED or KILLED, with the reason as the ``failure`` tag. Never creates a store."""
+    db = tracking_uri[len("sqlite:///") :] if tracking_uri.startswith("sqlite:///") else None
+    if db and not Path(db).exists():
+        raise FileNotFoundError(f"no MLflow store at {tracking_uri}")
+    client = MlflowClient(tracking_uri)
+    if reason:
+        client.set_tag(run_id, FAILURE_TAG, reason[:5000])
+    client.set_terminated(run_id, status)
+
+
+def reopen_run(tracking_uri: str, run_id: str) -> None:
+    """Mark a resumed run RUNNING again (its last attempt left it KILLED or FAILED) and drop the old reason."""
+    client = MlflowClient(tracking_uri)
+    if FAILURE_TAG in client.get_run(run_id).data.tags:
+        client.delete_tag(run_id, FAILURE_TAG)
+    client.update_run(run_id, status="RUNNING")
 
 
 AGENT_SET_ARTIFACT = "model/best_agents.safetensors"
@@ -111,10 +184,22 @@ class StageLogger:
         self.curves: dict[int, dict[int, list[tuple[int, float, float]]]] = {}
         self.run_episodes = 0
         self.stage_offset: dict[int, int] = {}
+        self.last_step: dict[str, int] = {}  # highest step logged per key: each (key, step) is logged once
+
+    def resume(self, run_episodes: int) -> None:
+        """Continue a run: its step from ``run_episodes`` (the finished stages'), after the points it already has."""
+        self.run_episodes = run_episodes
+        for key in self.client.get_run(self.run_id).data.metrics:
+            history = self.client.get_metric_history(self.run_id, key)
+            self.last_step[key] = max((m.step for m in history), default=-1)
 
     def _log(self, metrics: list[tuple[str, float, int]]) -> None:
         now = int(time.time() * 1000)
-        batch = [Metric(k, float(v), now, int(step)) for k, v, step in metrics if np.isfinite(v)]
+        batch = []
+        for k, v, step in metrics:
+            if np.isfinite(v) and int(step) > self.last_step.get(k, -1):
+                self.last_step[k] = int(step)
+                batch.append(Metric(k, float(v), now, int(step)))
         for i in range(0, len(batch), MAX_BATCH):
             self.client.log_batch(self.run_id, metrics=batch[i : i + MAX_BATCH])
 

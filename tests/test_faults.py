@@ -11,7 +11,9 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+from mlflow.tracking import MlflowClient
 
 from edpc_ray.storage import Storage
 from tests.conftest import SMOKE, smoke_config
@@ -68,20 +70,33 @@ def _cli(args: list[str], cwd: Path) -> subprocess.Popen:
     )  # fmt: skip
 
 
-def test_resume_after_stopping_the_driver_between_stages(tmp_path):
+def _mlflow(tmp_path: Path) -> MlflowClient:
+    return MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+
+
+def _steps(client: MlflowClient, run_id: str, key: str) -> list[int]:
+    return [m.step for m in client.get_metric_history(run_id, key)]
+
+
+def test_resume_after_stopping_the_driver_mid_stage(tmp_path):
+    """Ctrl-C in stage 2 marks the run KILLED; --resume re-trains stage 2 from the stage-1 checkpoint and the run's
+    metric steps continue (stage 2 starts at stage 1's 64 episodes), with each (key, step) logged once."""
     sets = ["--set", f"tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", "--set", f"storage_path={tmp_path / 'runs'}",
             "--set", "name=resumetest", "--set", "curriculum.stage_episodes=[64, 64]"]  # fmt: skip
     first = _cli(["train", "--config", str(SMOKE), *sets], tmp_path)
     out: list[str] = []
     reader = threading.Thread(target=lambda: out.extend(first.stdout), daemon=True)
     reader.start()
-    _wait_for(lambda: any("stage 1/2 finished" in line for line in out), 240, "stage 1 to finish")
+    _wait_for(lambda: any("stage 2/2 N=6 ind 2: 32/64" in line for line in out), 240, "half of stage 2")
     first.send_signal(signal.SIGINT)  # Ctrl-C: the driver stops, its local Ray shuts down
     assert first.wait(timeout=60) != 0
     reader.join(timeout=10)
     run_id = re.search(r"\[edpc\] run (\w+):", "".join(out)).group(1)
     controller = Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")
     assert controller["finished_stages"] == [0]
+    client = _mlflow(tmp_path)
+    assert client.get_run(run_id).info.status == "KILLED"
+    assert _steps(client, run_id, "train/stage2/ind0/true_reward")[:2] == [16, 32]  # the partial stage was logged
 
     second = _cli(["train", "--resume", run_id, *sets], tmp_path)
     text, _ = second.communicate(timeout=300)
@@ -89,10 +104,72 @@ def test_resume_after_stopping_the_driver_between_stages(tmp_path):
     assert "resuming after stage 1/2" in text
     assert "stage 1/2 N=3" not in text  # stage 1 was not trained again
     assert "stage 2/2 finished" in text and "chosen agent set" in text
-    assert Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")["finished_stages"] == [
-        0,
-        1,
-    ]
+    record = Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")
+    assert record["finished_stages"] == [0, 1]
+    assert client.get_run(run_id).info.status == "FINISHED"
+    assert _steps(client, run_id, "train/true_reward") == [16, 32, 48, 64, 80, 96, 112, 128]
+    assert _steps(client, run_id, "train/n_agents") == [16, 32, 48, 64, 80, 96, 112, 128]
+    for k in range(3):
+        assert _steps(client, run_id, f"train/stage2/ind{k}/true_reward") == [16, 32, 48, 64]
+        assert _steps(client, run_id, f"train/stage2/ind{k}/critic_loss") == [16, 32, 48, 64]
+        assert _steps(client, run_id, f"validate/stage1/ind{k}/fitness") == [0]
+    assert _steps(client, run_id, "validate/mean_fitness") == [1]
+
+
+def test_sigterm_marks_the_run_killed(tmp_path):
+    sets = ["--set", f"tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", "--set", f"storage_path={tmp_path / 'runs'}",
+            "--set", "name=termtest", "--set", "curriculum.stage_episodes=[640, 64]"]  # fmt: skip
+    proc = _cli(["train", "--config", str(SMOKE), *sets], tmp_path)
+    out: list[str] = []
+    reader = threading.Thread(target=lambda: out.extend(proc.stdout), daemon=True)
+    reader.start()
+    _wait_for(lambda: any("stage 1/2 N=3 ind 2:" in line for line in out), 240, "training to start")
+    proc.send_signal(signal.SIGTERM)  # `kill`, `ray job stop`, a Kubernetes pod deletion
+    assert proc.wait(timeout=60) != 0
+    reader.join(timeout=10)
+    run_id = re.search(r"\[edpc\] run (\w+):", "".join(out)).group(1)
+    assert _mlflow(tmp_path).get_run(run_id).info.status == "KILLED", "".join(out)[-3000:]
+
+
+def test_a_failure_after_the_mlflow_run_is_created_marks_it_failed(ray_local, tmp_path, monkeypatch):
+    from edpc_ray.main import run_training
+
+    config = smoke_config(tmp_path, "name=failtest")
+
+    def disk_full(self, name, obj):
+        raise OSError(f"no space left writing {name}")
+
+    monkeypatch.setattr(Storage, "save_json", disk_full)
+    with pytest.raises(OSError, match="no space left"):
+        run_training(config)
+    client = _mlflow(tmp_path)
+    runs = client.search_runs([client.get_experiment_by_name("failtest").experiment_id])
+    assert [r.info.status for r in runs] == ["FAILED"]
+
+
+def test_actor_with_a_truncated_latest_checkpoint_comes_back_from_its_stage_checkpoint(ray_local, tmp_path):
+    import ray
+
+    from edpc_ray.actors import IndividualActor
+
+    config = smoke_config(tmp_path).to_dict()
+    run = str(tmp_path / "run")
+    actor = IndividualActor.remote(config, run, 0)
+    ray.get(actor.start_stage.remote(0, 3, 5))
+    ray.get(actor.train.remote(16))
+    ray.get(actor.checkpoint.remote("stage_0.pt"))
+    at_stage_end = ray.get(actor.agent_weights.remote(0))
+    ray.get(actor.train.remote(16))
+    ray.kill(actor)
+    latest = tmp_path / "run" / "individual_0" / "latest.pt"
+    latest.write_bytes(latest.read_bytes()[:1000])  # a crash mid-write of a non-atomic writer
+    again = IndividualActor.remote(config, run, 0)
+    try:
+        fallback = ray.get(again.agent_weights.remote(0))
+        assert all(np.array_equal(fallback[k], at_stage_end[k]) for k in at_stage_end)
+        assert ray.get(again.restore.remote("stage_0.pt")) == 3  # what --resume asks of it
+    finally:
+        ray.kill(again)
 
 
 def test_bad_config_fails_with_the_dotted_path_before_anything_starts(tmp_path):
