@@ -394,3 +394,49 @@ def load_config(path: str | Path | None = None, overrides: list[str] | dict[str,
             parsed[key.strip()] = parse_value(text)
         overrides = parsed
     return config_from_dict(tree, overrides)
+
+
+def _field_comments(cls: type) -> dict[str, str]:
+    """The ``# comment`` after each field of a dataclass, read from its source (empty when there is none)."""
+    import inspect
+
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    pattern = re.compile(r"^\s+(\w+): [^=\n]+=[^#\n]*#\s*(.+)$", re.M)
+    return {m.group(1): m.group(2).strip() for m in pattern.finditer(source)}
+
+
+def describe_fields(cls: type | None = None, prefix: str = "") -> list[str]:
+    """One line per config field: dotted path, default and the field's comment (the ``--help`` of train/sweep).
+
+    Presets are not applied: ``algorithm`` fills ``learner.variant``, ``evolution.*`` and ``curriculum.enabled``
+    (``ALGORITHMS``) unless the file or ``--set`` gives them."""
+    cls = cls or RunConfig
+    comments = _field_comments(cls)
+    hints = typing.get_type_hints(cls)
+    lines: list[str] = []
+    for f in dataclasses.fields(cls):
+        path = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(hints[f.name]):
+            lines.append(f"{path}:")
+            lines += describe_fields(hints[f.name], f"{path}.")
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        value = list(default) if isinstance(default, tuple) else default
+        text = f"  {path}={json_like(value)}"
+        note = comments.get(f.name, "")
+        lines.append(f"{text:<44} {note}".rstrip() if note else text)
+    return lines
+
+
+def json_like(value: Any) -> str:
+    """A default as it is written after ``--set key=`` (YAML): ``true``, ``[3, 6, 12]``, ``''``."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if value == "":
+        return "''"
+    return str(value)

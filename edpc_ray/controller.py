@@ -66,8 +66,8 @@ class Controller:
 
         self.config = config
         self.storage = Storage(storage_uri)
-        self.log = StageLogger(tracking_uri, run_id) if run_id else None
         self.stages = config.curriculum.stages
+        self.log = StageLogger(tracking_uri, run_id, [n for n, _ in self.stages]) if run_id else None
         k = config.evolution.population_size
         options: dict[str, Any] = {"num_cpus": individual_cpus(config)}
         if config.individual.device.startswith("cuda"):

@@ -51,6 +51,13 @@ def format_table(runs: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def algorithm_colour(label: str) -> str:
+    """The same colour for an algorithm in every plot (its place in ORDER; others after them, by name)."""
+    name = label.split(" ")[0]
+    index = ORDER.index(name) if name in ORDER else len(ORDER) + sum(map(ord, name)) % (10 - len(ORDER))
+    return f"C{index}"
+
+
 def plot_noise_curves(runs: list[dict[str, Any]], path: Path) -> Path:
     """Test reward against noise rate, one line per algorithm (and final N)."""
     import matplotlib
@@ -60,14 +67,15 @@ def plot_noise_curves(runs: list[dict[str, Any]], path: Path) -> Path:
 
     algorithms, rows, cells = robustness_table(runs)
     fig, ax = plt.subplots(figsize=(6, 4))
-    for n in sorted({n for _, n in rows}):
+    for j, n in enumerate(sorted({n for _, n in rows})):
         for a in algorithms:
             pts = [(s, cells[((s, m), a)]) for s, m in rows if m == n and ((s, m), a) in cells]
             if pts:
                 x = [s for s, _ in pts]
                 y = np.array([c[0] for _, c in pts])
                 e = np.array([c[1] for _, c in pts])
-                ax.errorbar(x, y, yerr=e, marker="o", capsize=3, label=f"{a} (N={n})")
+                ax.errorbar(x, y, yerr=e, marker="osD^v"[j % 5], capsize=3, color=algorithm_colour(a),
+                            linestyle=("-", "--", ":", "-.")[j % 4], label=f"{a} (N={n})")  # fmt: skip
     ax.set(xlabel="noise rate sigma", ylabel="test reward (noise-free)", title="robustness to reward uncertainty")
     ax.legend(fontsize=8)
     fig.savefig(path, dpi=100, bbox_inches="tight")

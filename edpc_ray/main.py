@@ -17,6 +17,7 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -53,8 +54,93 @@ def check_resources(config: RunConfig) -> None:
         raise ConfigError("individual.device is cuda but the Ray cluster has no GPU")
 
 
-def run_training(config: RunConfig, *, resume: str | None = None, run_dir: str | None = None) -> dict[str, Any]:
-    """One run on the current Ray cluster (initialise Ray first). Returns the controller's summary."""
+RESOURCE_TIMEOUT_S = 600.0  # how long an attached cluster's autoscaler gets to add the CPUs a run needs
+
+
+def check_before_ray(config: RunConfig) -> None:
+    """Mistakes found before Ray starts: CUDA asked for where a local Ray would have none, an unreachable tracking
+    server (a short connect timeout instead of MLflow's minutes of retries)."""
+    from edpc_ray.tracking import check_tracking_server, resolve_tracking_uri
+
+    if config.individual.device.startswith("cuda") and not os.environ.get("RAY_ADDRESS"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(
+                f"individual.device={config.individual.device} but torch sees no CUDA device here (torch "
+                f"{torch.__version__}, CUDA build: {torch.version.cuda or 'no'}); use individual.device=cpu, or "
+                "submit to a cluster with GPU nodes (RAY_ADDRESS)"
+            )
+    check_tracking_server(resolve_tracking_uri(config.tracking_uri))
+
+
+def needed_cpus(config: RunConfig, total: float) -> float:
+    """CPUs the population needs on a cluster of ``total`` CPUs: K x individual.num_cpus, or with the auto split
+    (0) K x 1 on a cluster that has no CPU yet (a 0-CPU head waiting for its autoscaler), else what fits."""
+    k = config.evolution.population_size
+    if config.individual.num_cpus > 0:
+        return k * config.individual.num_cpus
+    return float(k) if total <= 0 else 0.0
+
+
+def wait_for_resources(config: RunConfig, timeout_s: float, poll_s: float = 5.0) -> None:
+    """On a cluster that can grow (an autoscaler: KubeRay with ``minReplicas: 0``, a 0-CPU head), ask for the
+    population's CPUs (``ray.autoscaler.sdk.request_resources``) and wait up to ``timeout_s`` for them to join.
+
+    The request stays until ``release_resources`` (the autoscaler keeps those nodes while it stands). A cluster
+    without an autoscaler ends in a ``ConfigError`` after ``timeout_s``; ``timeout_s = 0`` refuses at once.
+    """
+    import ray
+
+    total = ray.cluster_resources().get("CPU", 0.0)
+    need = needed_cpus(config, total)
+    if need <= total + 1e-9 or timeout_s <= 0:
+        return
+    from ray.autoscaler.sdk import request_resources
+
+    k = config.evolution.population_size
+    share = need / k
+    request_resources(bundles=[{"CPU": share}] * k)
+    print(f"[edpc] the cluster has {total:g} CPUs, the run needs {need:g} ({k} individuals x {share:g}): asked the "
+          f"autoscaler for them, waiting up to {timeout_s:.0f} s", flush=True)  # fmt: skip
+    deadline = time.monotonic() + timeout_s
+    while True:
+        time.sleep(poll_s)
+        total = ray.cluster_resources().get("CPU", 0.0)
+        if need <= total + 1e-9:
+            print(f"[edpc] the cluster has {total:g} CPUs now: starting", flush=True)
+            return
+        if time.monotonic() >= deadline:
+            raise ConfigError(
+                f"the cluster still has {total:g} of the {need:g} CPUs the run needs after {timeout_s:.0f} s of "
+                "waiting for an autoscaler; add worker nodes, lower individual.num_cpus or the population size, "
+                "or wait longer (--resource-timeout)"
+            )
+        print(f"[edpc] waiting for CPUs: {total:g} of {need:g}, "
+              f"{max(0.0, deadline - time.monotonic()):.0f} s left", flush=True)  # fmt: skip
+
+
+def release_resources() -> None:
+    """Withdraw this driver's standing autoscaler request (a no-op where none was made)."""
+    import ray
+    from ray.autoscaler.sdk import request_resources
+
+    if ray.is_initialized():
+        request_resources(bundles=[])
+
+
+def run_training(
+    config: RunConfig,
+    *,
+    resume: str | None = None,
+    run_dir: str | None = None,
+    tags: dict[str, str] | None = None,
+    on_start: Callable[[str, str], None] | None = None,
+) -> dict[str, Any]:
+    """One run on the current Ray cluster (initialise Ray first). Returns the controller's summary.
+
+    ``tags``: more MLflow tags of a new run (a sweep's child run); ``on_start(run_id, storage_uri)`` is called once
+    the run exists, before training (a Tune trial watches the checkpoints there)."""
     import ray
 
     from edpc_ray.actors import EDPCController
@@ -72,10 +158,12 @@ def run_training(config: RunConfig, *, resume: str | None = None, run_dir: str |
     else:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         run_name = f"{config.algorithm}-sigma{config.env.noise_rate:g}-seed{config.seed}-{stamp}"
-        run_id = start_run(config, tracking_uri, run_name)
+        run_id = start_run(config, tracking_uri, run_name, tags)
         storage = root.child(run_id)
         storage.save_json("config.json", config.to_dict())
     print(f"[edpc] run {run_id}: checkpoints in {storage.uri}; MLflow at {tracking_uri}", flush=True)
+    if on_start is not None:
+        on_start(run_id, storage.uri)
     controller = EDPCController.remote(config.to_dict(), storage.uri, run_id, tracking_uri)
     try:
         summary = ray.get(controller.run.remote(resume=bool(resume)))
@@ -138,15 +226,26 @@ def cmd_train(args: argparse.Namespace) -> int:
     config = _config_of_run(args) if args.resume and not args.config else load_config(args.config, args.set)
     if skip_recorded(config):
         return 0
+    check_before_ray(config)
     started = _init_ray()
     try:
+        wait_for_resources(config, _resource_timeout(args))
         print_summary(run_training(config, resume=args.resume))
     finally:
+        release_resources()
         if started:
             import ray
 
             ray.shutdown()
     return 0
+
+
+def _resource_timeout(args: argparse.Namespace) -> float:
+    """--resource-timeout, else RESOURCE_TIMEOUT_S on a cluster attached through RAY_ADDRESS (it may have an
+    autoscaler) and 0 on a local Ray (it cannot grow: refused at once)."""
+    if args.resource_timeout is not None:
+        return args.resource_timeout
+    return RESOURCE_TIMEOUT_S if os.environ.get("RAY_ADDRESS") else 0.0
 
 
 def _config_of_run(args: argparse.Namespace) -> RunConfig:
@@ -163,22 +262,40 @@ def _config_of_run(args: argparse.Namespace) -> RunConfig:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from edpc_ray.sweep import parse_grid, run_sweep
+    """The grid's trials and their results; exit status 1 when a trial failed (every trial is still listed)."""
+    from edpc_ray.sweep import grid_points, parse_grid, point_config, resolved_base, run_sweep
 
     config = load_config(args.config, args.set)
     grid = parse_grid(args.grid)
+    if not grid and not args.resume:
+        raise ConfigError("sweep needs at least one --grid KEY=V1,V2 (or --resume SWEEP_ID)")
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
+    base = resolved_base(config)
+    for point in grid_points(grid, args.seeds):  # a typo in a grid axis is refused before Ray starts
+        check_before_ray(point_config(base, point))
+    check_before_ray(config)
     started = _init_ray()
     try:
-        results = run_sweep(config, grid, seeds=args.seeds, overrides=args.set)
-        print("\ntrial                                     test reward  MLflow run")
-        for r in results:
-            print(f"{r['trial']:<40}  {r['test_reward']:11.2f}  {r['run_id']}")
+        results = run_sweep(config, grid, seeds=args.seeds, overrides=args.set, resume=args.resume)
     finally:
         if started:
             import ray
 
             ray.shutdown()
-    return 0
+    print(f"\n{'trial':<40}  {'test reward':>11}  {'stages':>6}  MLflow run")
+    for r in results:
+        stages = r.get("finished_stages", "-")
+        print(f"{r['trial']:<40}  {r['test_reward']:11.2f}  {stages:>6}  {r['run_id']}")
+    failed = [r for r in results if "error" in r]
+    for r in failed:
+        print(f"FAILED {r['trial']}: {r['error']}")
+    if results:
+        sweep = results[0]["sweep"]
+        print(f"sweep {sweep}: MLflow parent run {results[0]['parent_run_id']}; table and plot: report --config "
+              f"{args.config} --sweep {sweep}" + (f"; continue: sweep --config {args.config} --resume {sweep}"
+                                                 if failed else ""))  # fmt: skip
+    return 1 if failed else 0
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -216,11 +333,24 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, args.set)
     uri = resolve_tracking_uri(config.tracking_uri)
-    runs = finished_runs(uri, config.name)
-    print(f"experiment {config.name!r} at {uri}: {len(runs)} finished runs")
+    parent = None
+    if args.sweep:
+        from edpc_ray.tracking import find_sweep_run
+
+        parent = find_sweep_run(uri, config.name, args.sweep)
+        if parent is None:
+            raise ConfigError(f"--sweep {args.sweep}: no such sweep in experiment {config.name!r} at {uri}")
+    runs = finished_runs(uri, config.name, sweep=args.sweep)
+    scope = f"sweep {args.sweep} of experiment {config.name!r}" if args.sweep else f"experiment {config.name!r}"
+    print(f"{scope} at {uri}: {len(runs)} finished runs")
     print(format_table(runs))
     if runs and args.plot:
-        print(f"plot: {plot_noise_curves(runs, Path(args.plot).resolve())}")
+        plot = plot_noise_curves(runs, Path(args.plot).resolve())
+        print(f"plot: {plot}")
+        if parent is not None:
+            from edpc_ray.tracking import log_file
+
+            print(f"logged to the sweep's run: {log_file(uri, parent, plot, 'report')}")
     return 0
 
 
@@ -280,6 +410,35 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+TRAIN_EXAMPLES = """examples:
+  python -m edpc_ray.main train                                    # configs/quickstart.yaml, a few minutes
+  python -m edpc_ray.main train --config configs/smoke.yaml        # seconds per stage
+  python -m edpc_ray.main train --config configs/paper.yaml --set env.noise_rate=3 --set seed=1
+  python -m edpc_ray.main train --config configs/maddpg.yaml --set individual.device=cuda
+  python -m edpc_ray.main train --resume RUN_ID --set name=paper   # continue after the last finished stage"""
+SWEEP_EXAMPLES = """examples:
+  python -m edpc_ray.main sweep --config configs/smoke.yaml --grid env.noise_rate=0,3 --grid algorithm=edpc,maddpg
+  python -m edpc_ray.main sweep --config configs/paper.yaml --grid env.noise_rate=0,1,3,6 --seeds 3
+  python -m edpc_ray.main report --config configs/smoke.yaml --sweep SWEEP_ID    # that sweep's table and plot"""
+
+
+def _fields_epilog(examples: str) -> str:
+    from edpc_ray.config import describe_fields
+
+    return (
+        f"{examples}\n\nconfig fields (--set KEY=VALUE; a YAML file holds only what differs from these defaults; "
+        "algorithm's preset fills learner.variant, evolution.* and curriculum.enabled unless given):\n"
+        + "\n".join(describe_fields())
+    )
+
+
+def resource_timeout(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--resource-timeout", type=float, metavar="S", help="seconds to wait for an autoscaler to add the CPUs a "
+        f"run needs (default: {RESOURCE_TIMEOUT_S:g} on a cluster in RAY_ADDRESS, 0 = refuse at once on a local Ray)",
+    )  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m edpc_ray.main", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -288,18 +447,30 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--config", required=config_required, help="YAML file (configs/*.yaml)")
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a field")
 
-    train = sub.add_parser("train", help="one run")
+    train = sub.add_parser(
+        "train", help="one run", description="One EDPC (or baseline) run on a local Ray or the cluster in "
+        "RAY_ADDRESS. Without --config: configs/quickstart.yaml.", epilog=_fields_epilog(TRAIN_EXAMPLES),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )  # fmt: skip
     common(train, config_required=False)
     train.add_argument("--resume", metavar="RUN_ID", help="continue a run at its last finished stage")
+    resource_timeout(train)
     train.set_defaults(func=cmd_train)
-    sweep = sub.add_parser("sweep", help="a grid of runs with Ray Tune")
+    sweep = sub.add_parser(
+        "sweep", help="a grid of runs with Ray Tune", description="A grid of runs (each a Tune trial and an MLflow "
+        "child run of the sweep's parent run); points with a results record are skipped.",
+        epilog=_fields_epilog(SWEEP_EXAMPLES), formatter_class=argparse.RawDescriptionHelpFormatter,
+    )  # fmt: skip
     common(sweep)
     sweep.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2", help="a grid axis")
     sweep.add_argument("--seeds", type=int, default=1, help="seeds 0..S-1 per grid point")
+    sweep.add_argument("--resume", metavar="SWEEP_ID", help="continue a stopped sweep (Tuner.restore)")
+    resource_timeout(sweep)
     sweep.set_defaults(func=cmd_sweep)
     report = sub.add_parser("report", help="Table I / II (and Fig. 3) from MLflow runs or from run records")
     common(report, config_required=False)
     report.add_argument("--plot", default="robustness.png", help="where to write the reward-vs-noise plot")
+    report.add_argument("--sweep", metavar="SWEEP_ID", help="only that sweep's runs; the plot goes to its MLflow run")
     report.add_argument("--results", metavar="DIR", help="render from the run records in DIR (results/<name>)")
     report.add_argument("--out", metavar="DIR", help="with --results: output folder (default DIR/report)")
     report.add_argument("--window", type=int, default=1000, help="Fig. 3 moving average, episodes (paper: 1e3)")

@@ -1,16 +1,24 @@
 """Grids of runs (noise rate x algorithm x seed) with Ray Tune; the only module that imports ray.tune.
 
-Grid points whose results record exists already (``results_dir``) are skipped, so a sweep can be run again,
-on any machine, to fill a table's missing cells.
+Each trial (the trainable ``edpc_run``) is one whole EDPC run and one MLflow child run of the sweep's parent run
+(tag ``sweep`` = the sweep id). Its ``param_space`` holds only the grid's overrides; the base config travels with
+``tune.with_parameters``. A trial reports once per finished stage, with a checkpoint naming its MLflow run, so
+``sweep --resume SWEEP_ID`` (``Tuner.restore``) continues a stopped sweep: unfinished and failed trials resume
+at their last finished stage, finished ones are kept.
 
-Each trial is one whole EDPC run: its trial function starts the controller and K individual actors, which
-join the trial's placement group. The group is sized exactly (one bundle for the trial function, K for the
-individuals): an actor beyond the reserved bundles would wait forever.
+Each trial's placement group is sized exactly by its own population (one bundle for the trial function, K for
+the individuals; a K = 1 baseline reserves one): an actor beyond the reserved bundles would wait forever. Grid
+points whose results record exists already (``results_dir``) are not trained: their trial reports the record.
 """
 
 from __future__ import annotations
 
-import itertools
+import json
+import math
+import os
+import tempfile
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +26,12 @@ from ray import tune
 
 from edpc_ray.config import ConfigError, RunConfig, config_from_dict, parse_value, without_preset
 from edpc_ray.results import check_record_matches, existing_record
-from edpc_ray.tracking import resolve_tracking_uri
+from edpc_ray.storage import Storage
+from edpc_ray.tracking import find_sweep_run, finish_run, reopen_run, resolve_tracking_uri, start_sweep_run
 
 TRIAL_CPUS = 0.01  # the trial function only waits on the controller
+CHECKPOINT_FILE = "edpc_trial.json"  # in a trial's checkpoint: its MLflow run id and finished stages
+POLL_S = 1.0  # how often a trial looks for a newly finished stage
 
 
 def parse_grid(items: list[str]) -> dict[str, list[Any]]:
@@ -35,6 +46,8 @@ def parse_grid(items: list[str]) -> dict[str, list[Any]]:
 
 
 def grid_points(grid: dict[str, list[Any]], seeds: int) -> list[dict[str, Any]]:
+    import itertools
+
     keys = list(grid)
     points = []
     for values in itertools.product(*(grid[k] for k in keys)):
@@ -43,70 +56,206 @@ def grid_points(grid: dict[str, list[Any]], seeds: int) -> list[dict[str, Any]]:
     return points
 
 
-def trial_name(overrides: dict[str, Any]) -> str:
-    return ",".join(f"{k.split('.')[-1]}={v}" for k, v in overrides.items())
+def point_config(base: dict[str, Any], point: dict[str, Any], **extra: Any) -> RunConfig:
+    """A grid point's config: the base with the point's overrides (another algorithm: that algorithm's preset)."""
+    tree = without_preset(base) if "algorithm" in point else base
+    return config_from_dict(tree, {**point, **extra})
 
 
-def _trial(params: dict[str, Any]) -> None:
+def trial_name(config: RunConfig, point: dict[str, Any]) -> str:
+    """``edpc-sigma3-seed0`` (and ``-key=value`` for the grid's other axes): the trial's and its folder's name."""
+    name = f"{config.algorithm}-sigma{config.env.noise_rate:g}-seed{config.seed}"
+    rest = [f"{k.split('.')[-1]}={v}" for k, v in point.items() if k not in ("algorithm", "env.noise_rate", "seed")]
+    return "-".join([name, *rest])
+
+
+def individual_share(config: RunConfig, total_cpus: float) -> float:
+    """CPUs per individual of a trial: individual.num_cpus, else an equal split of the cluster (at most 1; 1 on a
+    cluster with no CPU yet, whose autoscaler adds nodes for the pending placement group)."""
+    if config.individual.num_cpus > 0:
+        return config.individual.num_cpus
+    if total_cpus <= 0:
+        return 1.0
+    k = config.evolution.population_size
+    return math.floor(min(1.0, (total_cpus - TRIAL_CPUS) / k) * 100) / 100
+
+
+def _bundles(config: RunConfig, total_cpus: float) -> list[dict[str, float]]:
+    share = individual_share(config, total_cpus)
+    return [{"CPU": TRIAL_CPUS}] + [{"CPU": share}] * config.evolution.population_size
+
+
+def _trial_share() -> float:
+    """The CPUs of an individual's bundle in this trial's placement group (what its actors must ask for)."""
+    from ray.util import get_current_placement_group
+
+    group = get_current_placement_group()
+    return float(group.bundle_specs[1]["CPU"]) if group is not None and len(group.bundle_specs) > 1 else 0.0
+
+
+def _save_checkpoint(payload: dict[str, Any], metrics: dict[str, Any]) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / CHECKPOINT_FILE).write_text(json.dumps(payload))
+        tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(tmp))
+
+
+def _metrics(config: RunConfig, run_id: str, finished: int, **more: Any) -> dict[str, Any]:
+    stages = config.curriculum.stages
+    return {"finished_stages": finished, "n_agents": stages[max(0, finished - 1)][0], "run_id": run_id,
+            "test_reward": float("nan"), **more}  # fmt: skip
+
+
+def edpc_run(point: dict[str, Any], base: dict[str, Any], tags: dict[str, str]) -> None:
+    """One trial: the grid point ``point`` of ``base`` as one run (a child of the sweep's MLflow run, ``tags``).
+
+    Reports per finished stage ``finished_stages``, ``n_agents``, ``run_id`` (``test_reward`` nan until the end)
+    with a checkpoint; restored from a checkpoint, the run resumes after its last finished stage."""
     from edpc_ray.main import run_training
 
-    config = config_from_dict(params["base"], params["overrides"])
-    summary = run_training(config)
-    tune.report({"test_reward": summary["best_test_reward"], "run_id": summary["run_id"]})
+    config = point_config(base, point, **{"individual.num_cpus": _trial_share() or base["individual"]["num_cpus"]})
+    record = existing_record(config)
+    if record is not None:
+        test = check_record_matches(config, record)["test"]["reward"]
+        tune.report(_metrics(config, f"(record {record.name})", len(config.curriculum.stages), test_reward=test))
+        return
+    resume, reported = None, 0
+    checkpoint = tune.get_checkpoint()
+    if checkpoint is not None:
+        with checkpoint.as_directory() as folder:
+            saved = json.loads((Path(folder) / CHECKPOINT_FILE).read_text())
+        resume, reported = saved["run_id"], saved["finished_stages"]
+    started: dict[str, str] = {}
+    outcome: dict[str, Any] = {}
+
+    def train() -> None:
+        try:
+            outcome["summary"] = run_training(
+                config, resume=resume, tags=tags, on_start=lambda run_id, uri: started.update(run_id=run_id, uri=uri)
+            )
+        except BaseException as err:  # re-raised in the trial's thread: Tune records the trial as failed
+            outcome["error"] = err
+
+    worker = threading.Thread(target=train, name="edpc-run", daemon=True)
+    worker.start()
+    n_stages = len(config.curriculum.stages)
+    while True:
+        worker.join(POLL_S)
+        alive = worker.is_alive()
+        finished = _finished_stages(started["uri"]) if "uri" in started else 0
+        # The last stage is reported with the test result, unless the run failed after it (then resume tests).
+        if finished > reported and (finished < n_stages or "error" in outcome):
+            reported = finished
+            payload = {"run_id": started["run_id"], "finished_stages": finished}
+            _save_checkpoint(payload, _metrics(config, started["run_id"], finished))
+        if not alive:
+            break
+    if "error" in outcome:
+        raise outcome["error"]
+    summary = outcome["summary"]
+    payload = {"run_id": summary["run_id"], "finished_stages": n_stages}
+    _save_checkpoint(payload, _metrics(config, summary["run_id"], n_stages, test_reward=summary["best_test_reward"]))
+
+
+def _finished_stages(storage_uri: str) -> int:
+    """Stages committed in a run's ``controller.json`` (0 before the first; a half-written file reads as 0)."""
+    storage = Storage(storage_uri)
+    try:
+        return len(storage.load_json("controller.json")["finished_stages"]) if storage.exists("controller.json") else 0
+    except (OSError, ValueError, KeyError):
+        return 0
 
 
 def run_sweep(
-    config: RunConfig, grid: dict[str, list[Any]], seeds: int = 1, overrides: list[str] | None = None
+    config: RunConfig,
+    grid: dict[str, list[Any]],
+    seeds: int = 1,
+    overrides: list[str] | None = None,
+    resume: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every grid point (x seeds) as a Tune trial; returns per trial its name, test reward and MLflow run.
+    """Run every grid point (x seeds) as a Tune trial; returns per trial its name, test reward, MLflow run and
+    (a failed trial) its error, sorted by name, and as the first row's ``sweep`` the sweep id.
 
-    A point whose results record exists is not run: it is reported with the record's test reward.
-    """
+    ``resume``: a stopped sweep's id; its Tune experiment is restored (the grid is the stored one). A point whose
+    results record exists is not trained: it is reported with the record's test reward."""
     import ray
 
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+    base = resolved_base(config)
+    points = grid_points(grid, seeds)
+    total = ray.cluster_resources().get("CPU", 0.0)
+    configs = [point_config(base, p) for p in points]  # every point validated before any trial
+    for point, point_cfg in zip(points, configs, strict=True):
+        record = existing_record(point_cfg)
+        if record is not None:
+            check_record_matches(point_cfg, record)
+        need = sum(b["CPU"] for b in _bundles(point_cfg, total))
+        if need > total + 1e-9 and not os.environ.get("RAY_ADDRESS"):  # a local Ray cannot grow
+            raise ConfigError(
+                f"trial {trial_name(point_cfg, point)} needs {need:g} CPUs but the cluster has {total:g}; lower "
+                "individual.num_cpus"
+            )
+    uri = base["tracking_uri"]
+    sweep_id = resume or f"{config.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    parent = find_sweep_run(uri, config.name, sweep_id) if resume else None
+    if parent is None:
+        parent = start_sweep_run(config, uri, sweep_id, grid, seeds)
+    else:
+        reopen_run(uri, parent)
+    print(f"[edpc] sweep {sweep_id}: MLflow parent run {parent}; Tune experiment {base['storage_path']}/{sweep_id}",
+          flush=True)  # fmt: skip
+    tags = {"sweep": sweep_id, "mlflow.parentRunId": parent}
+    trainable = tune.with_resources(
+        tune.with_parameters(edpc_run, base=base, tags=tags),
+        lambda point: tune.PlacementGroupFactory(_bundles(point_config(base, point), total)),
+    )
+    path = f"{base['storage_path']}/{sweep_id}"
+    status = "FAILED"
+    try:
+        if resume:
+            if not tune.Tuner.can_restore(path):
+                raise ConfigError(f"--resume {resume}: no Tune experiment at {path}")
+            tuner = tune.Tuner.restore(path, trainable=trainable, resume_unfinished=True, resume_errored=True)
+        else:
+            tuner = tune.Tuner(
+                trainable,
+                param_space={**{k: tune.grid_search(v) for k, v in grid.items()}, "seed": tune.grid_search(
+                    list(range(seeds)))},
+                tune_config=tune.TuneConfig(
+                    trial_name_creator=lambda t: trial_name(point_config(base, t.config), t.config),
+                    trial_dirname_creator=lambda t: f"{trial_name(point_config(base, t.config), t.config)}_"
+                    f"{t.trial_id}",
+                ),
+                run_config=tune.RunConfig(name=sweep_id, storage_path=base["storage_path"], verbose=1),
+            )  # fmt: skip
+        out = [_row(base, result) for result in tuner.fit()]
+        status = "FAILED" if any("error" in r for r in out) else "FINISHED"
+    finally:
+        finish_run(uri, parent, status)
+    out.sort(key=lambda r: r["trial"])
+    for r in out:
+        r.update(sweep=sweep_id, parent_run_id=parent)
+    return out
+
+
+def _row(base: dict[str, Any], result: Any) -> dict[str, Any]:
+    """A trial's line of the sweep's table; a failed trial keeps its name, run and first error line."""
+    point = {k: v for k, v in result.config.items()}
+    row = {"trial": trial_name(point_config(base, point), point), "test_reward": float("nan"), "run_id": "-"}
+    metrics = result.metrics or {}
+    row.update({k: metrics[k] for k in ("test_reward", "run_id", "finished_stages") if k in metrics})
+    if result.error:
+        text = str(result.error).strip().splitlines()
+        row["error"] = next((line for line in reversed(text) if line.strip()), type(result.error).__name__)
+    return row
+
+
+def resolved_base(config: RunConfig) -> dict[str, Any]:
+    """The config as a tree whose paths do not depend on the working directory (Tune runs trials elsewhere)."""
     base = config.to_dict()
-    # Paths a trial sees must not depend on its working directory (Tune runs trials in their own folders).
     base["tracking_uri"] = resolve_tracking_uri(config.tracking_uri)
     if "://" not in config.storage_path:
         base["storage_path"] = str(Path(config.storage_path).resolve())
     if config.results_dir and "://" not in config.results_dir:
         base["results_dir"] = str(Path(config.results_dir).resolve())
-    configs, skipped = [], []
-    for point in grid_points(grid, seeds):
-        tree = without_preset(base) if "algorithm" in point else base  # each algorithm's own preset applies
-        configs.append((tree, point, config_from_dict(tree, point)))  # every point validated before any trial
-    for tree, point, point_config in list(configs):
-        record = existing_record(point_config)
-        if record is not None:
-            print(f"[edpc] sweep: skip {trial_name(point)}: its record exists at {record}", flush=True)
-            configs.remove((tree, point, point_config))
-            test = check_record_matches(point_config, record)["test"]["reward"]
-            skipped.append({"trial": trial_name(point), "test_reward": test, "run_id": f"(record {record.name})"})
-    if not configs:
-        return sorted(skipped, key=lambda r: r["trial"])
-    k = config.evolution.population_size
-    total = ray.cluster_resources().get("CPU", 1.0)
-    cpus = config.individual.num_cpus or round(min(1.0, (total - TRIAL_CPUS) / k), 2)
-    if TRIAL_CPUS + k * cpus > total + 1e-9:
-        raise ConfigError(
-            f"a trial needs {TRIAL_CPUS + k * cpus:g} CPUs but the cluster has {total:g}; lower individual.num_cpus"
-        )
-    factory = tune.PlacementGroupFactory([{"CPU": TRIAL_CPUS}] + [{"CPU": cpus}] * k)
-    param_space = {"trial": tune.grid_search([
-        {"base": tree, "overrides": {**point, "individual.num_cpus": cpus}, "name": trial_name(point)}
-        for tree, point, _ in configs
-    ])}  # fmt: skip
-    tuner = tune.Tuner(
-        tune.with_resources(lambda p: _trial(p["trial"]), factory),
-        param_space=param_space,
-        run_config=tune.RunConfig(name=f"sweep-{config.name}", storage_path=base["storage_path"], verbose=1),
-    )  # fmt: skip
-    results = tuner.fit()
-    out = []
-    for result in results:
-        if result.error:
-            raise RuntimeError(f"trial {result.config['trial']['name']} failed: {result.error}")
-        out.append({"trial": result.config["trial"]["name"], **result.metrics})
-    return sorted(out + skipped, key=lambda r: r["trial"])
+    return base

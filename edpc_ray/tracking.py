@@ -1,10 +1,12 @@
 """MLflow tracking; the only module that imports mlflow.
 
-The driver resolves the tracking URI once (absolute), creates the experiment (absolute artifact location) and
-the run, and logs the config; the controller actor alone writes the stage metrics and artifacts to that run.
-Metric keys: ``train/stage<s>/ind<k>/{true_reward,reward,critic_loss,...}`` (step = episodes in the stage),
-``train/true_reward`` (step = episodes in the run, mean over individuals), ``validate/stage<s>/ind<k>/...``,
-``evolution/stage<s>/...``, ``test/mean_reward`` (the chosen set, plottable against the ``noise_rate`` param).
+The driver resolves the tracking URI once (absolute), creates the experiment (absolute artifact location, marked
+as model training for the UI) and the run, and logs the resolved config; the controller actor alone writes the
+stage metrics and artifacts to that run. A sweep has a parent run (tag ``sweep``) with one child run per trial.
+Metric keys carry the stage's game size N: ``train/N<n>/ind<k>/{true_reward,reward,critic_loss,...}`` (step =
+episodes in the stage), ``train/true_reward`` (step = episodes in the run, mean over individuals),
+``validate/N<n>/ind<k>/...`` (the N-agent population at its stage's end), ``evolution/N<n>/...`` (the breeding of
+the N-agent stage), ``test/mean_reward`` (the chosen set, plottable against the ``env.noise_rate`` param).
 """
 
 from __future__ import annotations
@@ -40,28 +42,95 @@ def resolve_tracking_uri(config_uri: str = "") -> str:
     return uri
 
 
+def check_tracking_server(uri: str, timeout_s: float = 5.0) -> None:
+    """An http(s) tracking URI must answer ``/health`` within ``timeout_s``; else a ``ConfigError`` naming it
+    (MLflow itself retries for minutes without a word). Other URIs (sqlite, databricks, ...) pass unchecked."""
+    import urllib.error
+    import urllib.request
+
+    from edpc_ray.config import ConfigError
+
+    if not uri.startswith(("http://", "https://")):
+        return
+    try:
+        with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout_s) as response:
+            response.read(64)
+    except urllib.error.HTTPError as err:
+        if err.code in (401, 403):  # an authenticating proxy answered: the server is there
+            return
+        raise ConfigError(f"MLflow tracking server {uri} answered /health with HTTP {err.code}") from err
+    except (OSError, ValueError) as err:  # refused, DNS, timeout (socket.timeout is an OSError)
+        reason = getattr(err, "reason", err)
+        raise ConfigError(
+            f"MLflow tracking server {uri} is unreachable ({reason}; waited at most {timeout_s:g} s): start it, "
+            "fix MLFLOW_TRACKING_URI / tracking_uri, or unset both for a local sqlite store"
+        ) from err
+
+
 def _local_store(uri: str) -> Path | None:
     return Path(uri[len("sqlite:///") :]).parent if uri.startswith("sqlite:///") else None
 
 
-def start_run(config: RunConfig, tracking_uri: str, run_name: str) -> str:
-    """Create (or reuse) the experiment and a run with the flattened config as params; returns the run id."""
-    client = MlflowClient(tracking_uri)
-    exp = client.get_experiment_by_name(config.name)
+EXPERIMENT_KIND = ("mlflow.experimentKind", "custom_model_development")  # the UI's model-training view, not GenAI
+UNUSED = "unused"  # the value of a param whose setting did not apply to the run (see run_params)
+
+
+def _experiment(client: MlflowClient, name: str, tracking_uri: str) -> str:
+    """The experiment's id, created with an absolute artifact location and marked as model training."""
+    exp = client.get_experiment_by_name(name)
     if exp is None:
         store = _local_store(tracking_uri)
-        location = (store / "mlartifacts" / config.name).resolve().as_uri() if store else None
-        exp_id = client.create_experiment(config.name, artifact_location=location)
+        location = (store / "mlartifacts" / name).resolve().as_uri() if store else None
+        return client.create_experiment(name, artifact_location=location, tags=dict([EXPERIMENT_KIND]))
+    if exp.tags.get(EXPERIMENT_KIND[0]) != EXPERIMENT_KIND[1]:
+        client.set_experiment_tag(exp.experiment_id, *EXPERIMENT_KIND)
+    return exp.experiment_id
+
+
+def run_params(config: RunConfig) -> dict[str, str]:
+    """The run's params as they applied: the stages that were trained (a baseline: its one stage at the final N),
+    ``env.n_agents`` the final N (each stage sets its own), and ``unused`` for settings that did not apply (a
+    one-stage run breeds nothing; EPC's top_n only with top_n selection; the nature only in r_/ra_maddpg)."""
+    flat = {k: v for k, v in config.flat().items()}
+    stages = config.curriculum.stages
+    flat["curriculum.stage_agents"] = [n for n, _ in stages]
+    flat["curriculum.stage_episodes"] = [e for _, e in stages]
+    flat["env.n_agents"] = stages[-1][0]
+    ev, unused = config.evolution, []
+    if len(stages) == 1:
+        unused += ["parent_selection", "selection_alpha", "selection_form", "top_n", "pairing", "mutation",
+                   "mutation_prob"]  # fmt: skip
+    elif ev.parent_selection == "proportionate":
+        unused += ["top_n", "pairing"]
     else:
-        exp_id = exp.experiment_id
-    tags = {
+        unused += ["selection_alpha", "selection_form"]
+    if not ev.mutation:
+        unused.append("mutation_prob")
+    flat.update({f"evolution.{k}": UNUSED for k in unused})
+    if not config.learner.nature:
+        flat.update({f"learner.{k}": UNUSED for k in ("lr_nature", "nature_lambda", "nature_reward")})
+    return {k: str(v)[:6000] for k, v in flat.items()}
+
+
+def start_run(config: RunConfig, tracking_uri: str, run_name: str, tags: dict[str, str] | None = None) -> str:
+    """Create (or reuse) the experiment and a run with the resolved config as params; returns the run id.
+
+    ``tags``: more tags, e.g. a sweep's ``sweep`` and ``mlflow.parentRunId`` (the run is then its child)."""
+    client = MlflowClient(tracking_uri)
+    exp_id = _experiment(client, config.name, tracking_uri)
+    n_final = config.curriculum.stages[-1][0]
+    stages = " -> ".join(str(n) for n, _ in config.curriculum.stages)
+    note = (f"{config.algorithm} at sigma = {config.env.noise_rate:g}, seed {config.seed}: stages N = {stages}, "
+            f"K = {config.evolution.population_size}; test/mean_reward: the chosen set, noise-free")  # fmt: skip
+    all_tags = {
         "algorithm": config.algorithm, "noise_rate": str(config.env.noise_rate),
-        "n_agents_final": str(config.curriculum.stages[-1][0]), "seed": str(config.seed),
-        "learner_variant": config.learner.variant, "mlflow.runName": run_name,
+        "n_agents_final": str(n_final), "seed": str(config.seed),
+        "learner_variant": config.learner.variant, "mlflow.runName": run_name, "mlflow.note.content": note,
+        **(tags or {}),
     }  # fmt: skip
-    run = client.create_run(exp_id, run_name=run_name, tags=tags)
+    run = client.create_run(exp_id, run_name=run_name, tags=all_tags)
     run_id = run.info.run_id
-    params = [Param(k, str(v)[:6000]) for k, v in config.flat().items()]
+    params = [Param(k, v) for k, v in run_params(config).items()]
     for i in range(0, len(params), 90):
         client.log_batch(run_id, params=params[i : i + 90])
     with tempfile.TemporaryDirectory() as tmp:
@@ -69,6 +138,44 @@ def start_run(config: RunConfig, tracking_uri: str, run_name: str) -> str:
         path.write_text(json.dumps(config.to_dict(), indent=1, default=list))
         client.log_artifact(run_id, str(path))
     return run_id
+
+
+SWEEP_PARENT_TAG = "sweep_parent"  # "true" on a sweep's parent run (it has no result of its own)
+
+
+def start_sweep_run(config: RunConfig, tracking_uri: str, sweep_id: str, grid: dict[str, list[Any]], seeds: int) -> str:
+    """A sweep's parent run (tags ``sweep`` = ``sweep_id``, ``sweep_parent``; params: the grid and the base
+    config); its trials' runs are its children. Returns its run id."""
+    client = MlflowClient(tracking_uri)
+    exp_id = _experiment(client, config.name, tracking_uri)
+    axes = "; ".join(f"{k} = {', '.join(map(str, v))}" for k, v in grid.items())
+    note = f"sweep {sweep_id}: {axes}; seeds 0..{seeds - 1}; one child run per trial"
+    tags = {"sweep": sweep_id, SWEEP_PARENT_TAG: "true", "mlflow.runName": sweep_id, "mlflow.note.content": note}
+    run_id = client.create_run(exp_id, run_name=sweep_id, tags=tags).info.run_id
+    params = {f"grid.{k}": ",".join(map(str, v)) for k, v in grid.items()}
+    params["grid.seeds"] = str(seeds)
+    params.update({f"base.{k}": str(v)[:6000] for k, v in config.flat().items() if f"grid.{k}" not in params})
+    batch = [Param(k, v) for k, v in params.items()]
+    for i in range(0, len(batch), 90):
+        client.log_batch(run_id, params=batch[i : i + 90])
+    return run_id
+
+
+def find_sweep_run(tracking_uri: str, experiment: str, sweep_id: str) -> str | None:
+    """The parent run of sweep ``sweep_id`` in ``experiment``, or None."""
+    client = MlflowClient(tracking_uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return None
+    runs = client.search_runs(
+        [exp.experiment_id], filter_string=f"tags.sweep = '{sweep_id}' and tags.{SWEEP_PARENT_TAG} = 'true'"
+    )
+    return runs[0].info.run_id if runs else None
+
+
+def reopen_run(tracking_uri: str, run_id: str) -> None:
+    """Mark a run RUNNING again (a resumed sweep's parent)."""
+    MlflowClient(tracking_uri).update_run(run_id, status="RUNNING")
 
 
 def finish_run(tracking_uri: str, run_id: str, status: str) -> None:
@@ -105,9 +212,11 @@ def log_file(tracking_uri: str, run_id: str, path: Path, folder: str) -> str:
 class StageLogger:
     """What the controller logs, per stage and individual."""
 
-    def __init__(self, tracking_uri: str, run_id: str) -> None:
+    def __init__(self, tracking_uri: str, run_id: str, stage_agents: tuple[int, ...] | list[int]) -> None:
+        """``stage_agents``: N of each stage (the ``N<n>`` of the metric keys)."""
         self.client = MlflowClient(tracking_uri)
         self.run_id = run_id
+        self.stage_agents = list(stage_agents)
         self.curves: dict[int, dict[int, list[tuple[int, float, float]]]] = {}
         self.run_episodes = 0
         self.stage_offset: dict[int, int] = {}
@@ -123,7 +232,7 @@ class StageLogger:
         metrics: list[tuple[str, float, int]] = []
         curves = self.curves.setdefault(stage, {})
         for k, r in enumerate(reports):
-            prefix = f"train/stage{stage + 1}/ind{k}"
+            prefix = f"train/N{n_agents}/ind{k}"
             curves.setdefault(k, []).extend(r.curve)
             for episodes, noisy, true in r.curve:
                 metrics += [(f"{prefix}/reward", noisy, episodes), (f"{prefix}/true_reward", true, episodes)]
@@ -131,8 +240,8 @@ class StageLogger:
             metrics += [
                 (f"{prefix}/critic_loss", r.critic_loss, last), (f"{prefix}/actor_loss", r.actor_loss, last),
                 (f"{prefix}/nature_loss", r.nature_loss, last),
-                (f"perf/stage{stage + 1}/ind{k}/env_steps_per_s", r.env_steps_per_s, last),
-                (f"perf/stage{stage + 1}/ind{k}/updates_per_s", r.updates_per_s, last),
+                (f"perf/N{n_agents}/ind{k}/env_steps_per_s", r.env_steps_per_s, last),
+                (f"perf/N{n_agents}/ind{k}/updates_per_s", r.updates_per_s, last),
             ]  # fmt: skip
         episodes_in_stage = max(r.curve[-1][0] for r in reports)
         self.run_episodes = offset + episodes_in_stage
@@ -153,15 +262,16 @@ class StageLogger:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
+        n = self.stage_agents[stage]
         fig, ax = plt.subplots(figsize=(7, 4))
-        for k, points in sorted(curves.items()):
+        for k, points in sorted(curves.items()):  # individual k: colour C<k>, true solid, received faint
             ep, noisy, true = (np.array(x) for x in zip(*points, strict=True))
-            ax.plot(ep, true, label=f"ind {k} true")
-            ax.plot(ep, noisy, alpha=0.35, label=f"ind {k} received")
-        ax.set(xlabel="episodes in stage", ylabel="mean episode reward per agent", title=f"stage {stage + 1}")
+            ax.plot(ep, true, color=f"C{k % 10}", label=f"ind {k} true")
+            ax.plot(ep, noisy, color=f"C{k % 10}", alpha=0.3, linewidth=0.8, label=f"ind {k} received")
+        ax.set(xlabel="episodes in stage", ylabel="mean episode reward per agent", title=f"stage {stage + 1}: N = {n}")
         ax.legend(fontsize=7)
         with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / f"learning_curve_stage{stage + 1}.png"
+            path = Path(tmp) / f"learning_curve_N{n}.png"
             fig.savefig(path, dpi=90, bbox_inches="tight")
             self.client.log_artifact(self.run_id, str(path), "plots")
         plt.close(fig)
@@ -169,17 +279,18 @@ class StageLogger:
     def breed(self, stage: int, rewards: list[np.ndarray], fits: np.ndarray, record: Any) -> None:
         """Validation of stage ``stage - 1``'s individuals and the breeding decisions for stage ``stage``."""
         metrics: list[tuple[str, float, int]] = []
+        parents, children = self.stage_agents[stage - 1], self.stage_agents[stage]
         for k, r in enumerate(rewards):
-            metrics.append((f"validate/stage{stage}/ind{k}/fitness", fits[k], 0))
-            metrics += [(f"validate/stage{stage}/ind{k}/agent{i}", v, 0) for i, v in enumerate(r)]
+            metrics.append((f"validate/N{parents}/ind{k}/fitness", fits[k], 0))
+            metrics += [(f"validate/N{parents}/ind{k}/agent{i}", v, 0) for i, v in enumerate(r)]
         d = record.to_dict()
         for k, p in enumerate(d["selection"].get("probabilities") or []):
-            metrics.append((f"evolution/stage{stage + 1}/selection_prob/ind{k}", p, 0))
+            metrics.append((f"evolution/N{children}/selection_prob/ind{k}", p, 0))
         n_mut = sum(len(slot) for child in record.replacements for slot in child)
-        metrics.append((f"evolution/stage{stage + 1}/mutations", n_mut, 0))
+        metrics.append((f"evolution/N{children}/mutations", n_mut, 0))
         metrics.append(("validate/mean_fitness", float(np.mean(fits)), stage))
         self._log(metrics)
-        self._json(d, f"lineage_stage{stage + 1}.json", "evolution")
+        self._json(d, f"lineage_N{children}.json", "evolution")
 
     def _json(self, obj: Any, name: str, folder: str) -> None:
         with tempfile.TemporaryDirectory() as tmp:
@@ -215,13 +326,16 @@ class StageLogger:
         return f"{self.client.get_run(self.run_id).info.artifact_uri}/model/best_agents.safetensors"
 
 
-def finished_runs(tracking_uri: str, experiment: str) -> list[dict[str, Any]]:
-    """Every finished run of an experiment: its tags and its test reward (for ``report``)."""
+def finished_runs(tracking_uri: str, experiment: str, sweep: str | None = None) -> list[dict[str, Any]]:
+    """Every finished run of an experiment, or of one sweep of it: its tags and test reward (for ``report``).
+    Sweep parent runs are not results and are left out."""
     client = MlflowClient(tracking_uri)
     exp = client.get_experiment_by_name(experiment)
     if exp is None:
         return []
-    runs = client.search_runs([exp.experiment_id], filter_string="attributes.status = 'FINISHED'", max_results=5000)
+    where = "attributes.status = 'FINISHED'" + (f" and tags.sweep = '{sweep}'" if sweep else "")
+    runs = client.search_runs([exp.experiment_id], filter_string=where, max_results=5000)
+    runs = [r for r in runs if r.data.tags.get(SWEEP_PARENT_TAG) != "true"]
     return [
         {
             "run_id": r.info.run_id,

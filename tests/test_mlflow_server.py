@@ -132,7 +132,7 @@ def test_smoke_run_against_an_mlflow_server(ray_local, mlflow_server, tmp_path, 
     history = _get(url, f"{API}/metrics/get-history", run_id=run_id, metric_key="train/true_reward")["metrics"]
     steps = [m["step"] for m in history]
     assert len(steps) >= 2 and steps == sorted(steps) and steps[-1] == 64 + 32  # episodes of both stages
-    stage1 = _get(url, f"{API}/metrics/get-history", run_id=run_id, metric_key="train/stage1/ind0/true_reward")
+    stage1 = _get(url, f"{API}/metrics/get-history", run_id=run_id, metric_key="train/N3/ind0/true_reward")
     assert max(m["step"] for m in stage1["metrics"]) == 64
 
     root = {f["path"] for f in _get(url, f"{API}/artifacts/list", run_id=run_id).get("files", [])}

@@ -58,14 +58,14 @@ def test_two_stage_run_ships_agents_bit_identical_and_logs_to_mlflow(ray_local, 
     assert run.data.tags["noise_rate"] == "3.0"
     assert run.data.params["learner.variant"] == ("ra_maddpg" if algorithm == "edpc" else "a_maddpg")
     assert run.data.metrics["test/mean_reward"] == pytest.approx(summary["best_test_reward"])
-    history = client.get_metric_history(run.info.run_id, "train/stage1/ind0/true_reward")
+    history = client.get_metric_history(run.info.run_id, "train/N3/ind0/true_reward")
     assert [m.step for m in history] == [16, 32, 48, 64]  # one point per round of 16 games
-    assert "evolution/stage2/mutations" in run.data.metrics
-    assert "validate/stage1/ind2/agent2" in run.data.metrics
+    assert "evolution/N6/mutations" in run.data.metrics
+    assert "validate/N3/ind2/agent2" in run.data.metrics
     folders = ("", "model", "evolution", "plots")
     paths = {a.path for folder in folders for a in client.list_artifacts(run.info.run_id, folder)}
-    assert {"config.json", "summary.json", "model/best_agents.safetensors", "evolution/lineage_stage2.json",
-            "plots/learning_curve_stage1.png", "plots/learning_curve_stage2.png"} <= paths  # fmt: skip
+    assert {"config.json", "summary.json", "model/best_agents.safetensors", "evolution/lineage_N6.json",
+            "plots/learning_curve_N3.png", "plots/learning_curve_N6.png"} <= paths  # fmt: skip
     local = client.download_artifacts(run.info.run_id, "model/best_agents.safetensors", str(tmp_path))
     weights = load_file(local)
     best = _agents(Storage(summary["run_dir"]), summary["best_individual"], "stage_1.pt")

@@ -1,0 +1,102 @@
+"""MLflow runs that read at a glance: the experiment kind, params as they applied, sweeps as parent and child
+runs, a report scoped to one sweep, fixed plot colours. A sqlite store, no Ray."""
+
+from __future__ import annotations
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from edpc_ray.evaluate import algorithm_colour
+from edpc_ray.tracking import (
+    EXPERIMENT_KIND,
+    UNUSED,
+    find_sweep_run,
+    finish_run,
+    finished_runs,
+    run_params,
+    start_run,
+    start_sweep_run,
+)
+from tests.conftest import SMOKE, smoke_config
+
+
+def test_baseline_params_describe_the_run_it_was(tmp_path):
+    p = run_params(smoke_config(tmp_path, "algorithm=maddpg"))
+    assert p["curriculum.stage_agents"] == "[6]" and p["curriculum.stage_episodes"] == "[96]"  # one stage, 64 + 32
+    assert p["env.n_agents"] == "6" and p["evolution.population_size"] == "1"
+    for key in ("mutation", "mutation_prob", "parent_selection", "selection_alpha", "top_n", "pairing"):
+        assert p[f"evolution.{key}"] == UNUSED, key
+    assert p["learner.lr_nature"] == UNUSED and p["learner.variant"] == "maddpg"
+    assert p["evolution.test_episodes"] == "32"  # the final test applies to every run
+
+
+def test_edpc_params_mark_only_what_did_not_apply(tmp_path):
+    p = run_params(smoke_config(tmp_path))
+    assert p["curriculum.stage_agents"] == "[3, 6]" and p["env.n_agents"] == "6"
+    assert p["evolution.mutation"] == "True" and p["evolution.mutation_prob"] == "0.25"
+    assert p["evolution.selection_alpha"] == "3.0" and p["evolution.top_n"] == UNUSED
+    assert p["learner.lr_nature"] == "0.001"
+    epc = run_params(smoke_config(tmp_path, "algorithm=epc"))
+    assert epc["evolution.top_n"] == "2" and epc["evolution.selection_alpha"] == UNUSED
+    assert epc["evolution.mutation_prob"] == UNUSED and epc["learner.nature_lambda"] == UNUSED
+
+
+def _finished_child(config, uri, tags, reward):
+    run_id = start_run(config, uri, f"{config.algorithm}-{reward}", tags)
+    MlflowClient(uri).log_metric(run_id, "test/mean_reward", reward)
+    finish_run(uri, run_id, "FINISHED")
+    return run_id
+
+
+def test_sweeps_are_parent_runs_and_report_scopes_to_one(tmp_path):
+    config = smoke_config(tmp_path)
+    uri = config.tracking_uri
+    client = MlflowClient(uri)
+    parents = {}
+    for sweep in ("a", "b"):
+        parents[sweep] = start_sweep_run(config, uri, sweep, {"env.noise_rate": [0, 3]}, seeds=2)
+        finish_run(uri, parents[sweep], "FINISHED")
+    _finished_child(config, uri, {"sweep": "a", "mlflow.parentRunId": parents["a"]}, -3.0)
+    _finished_child(config, uri, {"sweep": "b", "mlflow.parentRunId": parents["b"]}, -4.0)
+    _finished_child(config, uri, {}, -5.0)  # a plain `train` run
+    exp = client.get_experiment_by_name("smoke")
+    assert exp.tags[EXPERIMENT_KIND[0]] == "custom_model_development"  # the UI's model-training view
+    assert find_sweep_run(uri, "smoke", "a") == parents["a"] and find_sweep_run(uri, "smoke", "c") is None
+    assert sorted(r["test_reward"] for r in finished_runs(uri, "smoke")) == [-5.0, -4.0, -3.0]  # no parents
+    assert [r["test_reward"] for r in finished_runs(uri, "smoke", sweep="a")] == [-3.0]
+    parent = client.get_run(parents["a"])
+    assert parent.data.params["grid.env.noise_rate"] == "0,3" and parent.data.params["grid.seeds"] == "2"
+    assert parent.data.params["base.algorithm"] == "edpc"
+
+
+def test_report_of_one_sweep_logs_its_plot_to_the_parent(tmp_path, capsys):
+    from edpc_ray.main import cli
+
+    config = smoke_config(tmp_path)
+    uri = config.tracking_uri
+    parent = start_sweep_run(config, uri, "s1", {"env.noise_rate": [0]}, seeds=1)
+    _finished_child(config, uri, {"sweep": "s1", "mlflow.parentRunId": parent}, -3.5)
+    _finished_child(config, uri, {}, -9.0)
+    plot = tmp_path / "robustness.png"
+    argv = ["report", "--config", str(SMOKE), "--set", f"tracking_uri={uri}", "--plot", str(plot)]
+    assert cli([*argv, "--sweep", "s1"]) == 0
+    out = capsys.readouterr().out
+    assert "sweep s1 of experiment 'smoke'" in out and "1 finished runs" in out
+    assert "-3.500" in out and "-9.000" not in out
+    assert [a.path for a in MlflowClient(uri).list_artifacts(parent, "report")] == ["report/robustness.png"]
+    assert cli([*argv, "--sweep", "nope"]) == 2
+
+
+def test_experiment_made_before_is_marked_as_model_training(tmp_path):
+    config = smoke_config(tmp_path)
+    client = MlflowClient(config.tracking_uri)
+    client.create_experiment("smoke")
+    start_run(config, config.tracking_uri, "x")
+    assert client.get_experiment_by_name("smoke").tags[EXPERIMENT_KIND[0]] == "custom_model_development"
+
+
+@pytest.mark.parametrize("others", [[], ["maddpg"], ["epc", "r_maddpg", "newalgo"]])
+def test_an_algorithm_keeps_its_colour_whatever_else_is_plotted(others):
+    assert algorithm_colour("edpc (best of 3)") == algorithm_colour("edpc") == "C5"
+    colours = [algorithm_colour(a) for a in ["edpc", *others]]
+    assert len(set(colours)) == len(colours)
