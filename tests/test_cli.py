@@ -134,3 +134,15 @@ def test_attached_cluster_waits_by_default_local_does_not(monkeypatch):
     monkeypatch.setenv("RAY_ADDRESS", "ray://head:10001")
     assert main._resource_timeout(args) == main.RESOURCE_TIMEOUT_S
     assert main._resource_timeout(main.build_parser().parse_args(["train", "--resource-timeout", "5"])) == 5
+
+
+def test_each_trial_reserves_its_own_population():
+    from edpc_ray.sweep import _bundles, point_config, resolved_base, trial_name
+
+    base = resolved_base(load_config(SMOKE))
+    edpc, maddpg = point_config(base, {"seed": 1}), point_config(base, {"algorithm": "maddpg", "seed": 0})
+    assert _bundles(edpc, 2.0) == [{"CPU": 0.01}] + [{"CPU": 0.66}] * 3  # K = 3
+    assert _bundles(maddpg, 2.0) == [{"CPU": 0.01}, {"CPU": 1.0}]  # K = 1, not the base's 3
+    assert _bundles(maddpg, 0.0) == [{"CPU": 0.01}, {"CPU": 1.0}]  # a 0-CPU head: the autoscaler adds a node
+    assert trial_name(maddpg, {"algorithm": "maddpg", "seed": 0}) == "maddpg-sigma3-seed0"
+    assert trial_name(edpc, {"evolution.population_size": 5, "seed": 1}) == "edpc-sigma3-seed1-population_size=5"
