@@ -226,6 +226,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     config = _config_of_run(args) if args.resume and not args.config else load_config(args.config, args.set)
     if skip_recorded(config):
         return 0
+    if args.resume:
+        from edpc_ray.storage import Storage
+
+        storage = Storage(config.storage_path).child(config.name, args.resume)
+        if not storage.exists("controller.json"):  # a typo is refused before Ray starts
+            raise ConfigError(f"--resume {args.resume}: no checkpoint at {storage.uri}/controller.json")
     check_before_ray(config)
     started = _init_ray()
     try:
@@ -263,7 +269,7 @@ def _config_of_run(args: argparse.Namespace) -> RunConfig:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """The grid's trials and their results; exit status 1 when a trial failed (every trial is still listed)."""
-    from edpc_ray.sweep import grid_points, parse_grid, point_config, resolved_base, run_sweep
+    from edpc_ray.sweep import check_resumable, grid_points, parse_grid, point_config, resolved_base, run_sweep
 
     config = load_config(args.config, args.set)
     grid = parse_grid(args.grid)
@@ -272,6 +278,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
     base = resolved_base(config)
+    if args.resume:
+        check_resumable(base, args.resume)
     for point in grid_points(grid, args.seeds):  # a typo in a grid axis is refused before Ray starts
         check_before_ray(point_config(base, point))
     check_before_ray(config)

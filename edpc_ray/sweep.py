@@ -197,6 +197,9 @@ def run_sweep(
             )
     uri = base["tracking_uri"]
     sweep_id = resume or f"{config.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    path = f"{base['storage_path']}/{sweep_id}"
+    if resume:
+        check_resumable(base, resume)
     parent = find_sweep_run(uri, config.name, sweep_id) if resume else None
     if parent is None:
         parent = start_sweep_run(config, uri, sweep_id, grid, seeds)
@@ -209,12 +212,9 @@ def run_sweep(
         tune.with_parameters(edpc_run, base=base, tags=tags),
         lambda point: tune.PlacementGroupFactory(_bundles(point_config(base, point), total)),
     )
-    path = f"{base['storage_path']}/{sweep_id}"
     status = "FAILED"
     try:
         if resume:
-            if not tune.Tuner.can_restore(path):
-                raise ConfigError(f"--resume {resume}: no Tune experiment at {path}")
             tuner = tune.Tuner.restore(path, trainable=trainable, resume_unfinished=True, resume_errored=True)
         else:
             tuner = tune.Tuner(
@@ -228,7 +228,11 @@ def run_sweep(
                 ),
                 run_config=tune.RunConfig(name=sweep_id, storage_path=base["storage_path"], verbose=1),
             )  # fmt: skip
-        out = [_row(base, result) for result in tuner.fit()]
+        try:
+            out = [_row(base, result) for result in tuner.fit()]
+        except KeyboardInterrupt:
+            status = "KILLED"
+            raise
         status = "FAILED" if any("error" in r for r in out) else "FINISHED"
     finally:
         finish_run(uri, parent, status)
@@ -238,15 +242,26 @@ def run_sweep(
     return out
 
 
+def check_resumable(base: dict[str, Any], sweep_id: str) -> None:
+    """A ``ConfigError`` unless ``<storage_path>/<sweep_id>`` holds a Tune experiment to restore (no Ray needed)."""
+    path = f"{base['storage_path']}/{sweep_id}"
+    if not tune.Tuner.can_restore(path):
+        raise ConfigError(f"--resume {sweep_id}: no Tune experiment at {path} (the sweep's storage_path?)")
+
+
 def _row(base: dict[str, Any], result: Any) -> dict[str, Any]:
     """A trial's line of the sweep's table; a failed trial keeps its name, run and first error line."""
     point = {k: v for k, v in result.config.items()}
     row = {"trial": trial_name(point_config(base, point), point), "test_reward": float("nan"), "run_id": "-"}
     metrics = result.metrics or {}
     row.update({k: metrics[k] for k in ("test_reward", "run_id", "finished_stages") if k in metrics})
+    if not isinstance(row["test_reward"], int | float):  # a record's non-finite reward is stored as null
+        row["test_reward"] = float("nan")
     if result.error:
         text = str(result.error).strip().splitlines()
         row["error"] = next((line for line in reversed(text) if line.strip()), type(result.error).__name__)
+    elif not math.isfinite(row["test_reward"]):  # the sweep was stopped (Ctrl-C) before this trial ended
+        row["error"] = "stopped before its end (sweep --resume continues it)"
     return row
 
 

@@ -44,12 +44,16 @@ def test_cuda_without_cuda_is_refused_before_ray(monkeypatch, tmp_path, capsys):
     assert not _ray_is_up()
 
 
-def test_grid_typo_is_refused_before_ray(tmp_path, capsys):
+def test_grid_and_resume_typos_are_refused_before_ray(tmp_path, capsys):
     argv = ["sweep", "--config", str(SMOKE), "--grid", "env.noise_rat=0,3", "--set", f"storage_path={tmp_path}"]
     assert main.cli(argv) == 2
     assert "unknown key env.noise_rat" in capsys.readouterr().err
     assert main.cli(["sweep", "--config", str(SMOKE)]) == 2
     assert "at least one --grid" in capsys.readouterr().err
+    assert main.cli(["sweep", "--config", str(SMOKE), "--set", f"storage_path={tmp_path}", "--resume", "smoke-x"]) == 2
+    assert f"--resume smoke-x: no Tune experiment at {tmp_path}/smoke-x" in capsys.readouterr().err
+    assert main.cli(["train", "--config", str(SMOKE), "--set", f"storage_path={tmp_path}", "--resume", "abc"]) == 2
+    assert f"--resume abc: no checkpoint at {tmp_path}/smoke/abc/controller.json" in capsys.readouterr().err
     assert not _ray_is_up()
 
 
