@@ -83,19 +83,20 @@ def needed_cpus(config: RunConfig, total: float) -> float:
     return float(k) if total <= 0 else 0.0
 
 
-def wait_for_resources(config: RunConfig, timeout_s: float, poll_s: float = 5.0) -> None:
+def wait_for_resources(config: RunConfig, timeout_s: float, poll_s: float = 5.0) -> bool:
     """On a cluster that can grow (an autoscaler: KubeRay with ``minReplicas: 0``, a 0-CPU head), ask for the
     population's CPUs (``ray.autoscaler.sdk.request_resources``) and wait up to ``timeout_s`` for them to join.
 
     The request stays until ``release_resources`` (the autoscaler keeps those nodes while it stands). A cluster
-    without an autoscaler ends in a ``ConfigError`` after ``timeout_s``; ``timeout_s = 0`` refuses at once.
+    without an autoscaler ends in a ``ConfigError`` after ``timeout_s``; ``timeout_s = 0`` leaves the refusal to
+    ``check_resources``. Returns whether a request was made.
     """
     import ray
 
     total = ray.cluster_resources().get("CPU", 0.0)
     need = needed_cpus(config, total)
     if need <= total + 1e-9 or timeout_s <= 0:
-        return
+        return False
     from ray.autoscaler.sdk import request_resources
 
     k = config.evolution.population_size
@@ -109,7 +110,7 @@ def wait_for_resources(config: RunConfig, timeout_s: float, poll_s: float = 5.0)
         total = ray.cluster_resources().get("CPU", 0.0)
         if need <= total + 1e-9:
             print(f"[edpc] the cluster has {total:g} CPUs now: starting", flush=True)
-            return
+            return True
         if time.monotonic() >= deadline:
             raise ConfigError(
                 f"the cluster still has {total:g} of the {need:g} CPUs the run needs after {timeout_s:.0f} s of "
@@ -233,12 +234,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         if not storage.exists("controller.json"):  # a typo is refused before Ray starts
             raise ConfigError(f"--resume {args.resume}: no checkpoint at {storage.uri}/controller.json")
     check_before_ray(config)
-    started = _init_ray()
+    started, requested = _init_ray(), False
     try:
-        wait_for_resources(config, _resource_timeout(args))
+        requested = wait_for_resources(config, _resource_timeout(args))
         print_summary(run_training(config, resume=args.resume))
     finally:
-        release_resources()
+        if requested:
+            release_resources()
         if started:
             import ray
 

@@ -111,14 +111,14 @@ def fake_cluster(monkeypatch):
 def test_zero_cpu_head_asks_the_autoscaler_and_waits(fake_cluster, capsys):
     config = load_config(SMOKE)  # K = 3, individual.num_cpus = 0 (auto)
     fake = fake_cluster([0.0, 0.0, 1.0, 3.0])
-    main.wait_for_resources(config, timeout_s=30, poll_s=0.01)
+    assert main.wait_for_resources(config, timeout_s=30, poll_s=0.01)
     assert fake.requests == [[{"CPU": 1.0}] * 3]  # one CPU per individual
     out = capsys.readouterr().out
     assert "the cluster has 0 CPUs, the run needs 3 (3 individuals x 1): asked the autoscaler" in out
     assert "the cluster has 3 CPUs now: starting" in out
 
     fake = fake_cluster([2.0])  # a cluster with CPUs and the auto split: nothing to wait for
-    main.wait_for_resources(config, timeout_s=30, poll_s=0.01)
+    assert not main.wait_for_resources(config, timeout_s=30, poll_s=0.01)
     assert fake.requests == []
 
 
