@@ -220,6 +220,11 @@ def print_summary(summary: dict[str, Any]) -> None:
     )
     print(f"weights: {summary.get('weights_artifact', summary['run_dir'])}")
     print(f"MLflow run: {summary['run_id']} at {summary['tracking_uri']}")
+    from edpc_ray.tracking import ui_link
+
+    link = ui_link(summary["tracking_uri"], summary["run_id"])
+    if link:
+        print(f"MLflow UI: {link}")
     print(f"checkpoints: {summary['run_dir']}", flush=True)
 
 

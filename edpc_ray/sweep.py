@@ -27,7 +27,14 @@ from ray import tune
 from edpc_ray.config import ConfigError, RunConfig, config_from_dict, parse_value, without_preset
 from edpc_ray.results import check_record_matches, existing_record
 from edpc_ray.storage import Storage
-from edpc_ray.tracking import find_sweep_run, finish_run, reopen_run, resolve_tracking_uri, start_sweep_run
+from edpc_ray.tracking import (
+    find_sweep_run,
+    finish_run,
+    reopen_run,
+    resolve_tracking_uri,
+    start_sweep_run,
+    ui_link,
+)
 
 TRIAL_CPUS = 0.01  # the trial function only waits on the controller
 CHECKPOINT_FILE = "edpc_trial.json"  # in a trial's checkpoint: its MLflow run id and finished stages
@@ -205,8 +212,9 @@ def run_sweep(
         parent = start_sweep_run(config, uri, sweep_id, grid, seeds)
     else:
         reopen_run(uri, parent)
-    print(f"[edpc] sweep {sweep_id}: MLflow parent run {parent}; Tune experiment {base['storage_path']}/{sweep_id}",
-          flush=True)  # fmt: skip
+    link = ui_link(uri, parent)
+    print(f"[edpc] sweep {sweep_id}: MLflow parent run {parent}{f' ({link})' if link else ''}; Tune experiment "
+          f"{base['storage_path']}/{sweep_id}", flush=True)  # fmt: skip
     tags = {"sweep": sweep_id, "mlflow.parentRunId": parent}
     trainable = tune.with_resources(
         tune.with_parameters(edpc_run, base=base, tags=tags),

@@ -140,6 +140,16 @@ def start_run(config: RunConfig, tracking_uri: str, run_name: str, tags: dict[st
     return run_id
 
 
+def ui_link(tracking_uri: str, run_id: str) -> str | None:
+    """The run's page in the MLflow UI of an http(s) tracking server, in the model-training view (the 3.18 UI
+    opens the GenAI view in a fresh browser whatever the experiment's kind; ``workflowType`` switches it and the
+    browser remembers the choice); None for a store without a server (sqlite)."""
+    if not tracking_uri.startswith(("http://", "https://")):
+        return None
+    exp_id = MlflowClient(tracking_uri).get_run(run_id).info.experiment_id
+    return f"{tracking_uri.rstrip('/')}/#/experiments/{exp_id}/runs/{run_id}?workflowType=machine_learning"
+
+
 SWEEP_PARENT_TAG = "sweep_parent"  # "true" on a sweep's parent run (it has no result of its own)
 
 

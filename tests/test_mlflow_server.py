@@ -110,6 +110,10 @@ def test_smoke_run_against_an_mlflow_server(ray_local, mlflow_server, tmp_path, 
     assert config.tracking_uri == ""
     summary = run_training(config)
     run_id = summary["run_id"]
+    from edpc_ray.tracking import ui_link
+
+    link = ui_link(url, run_id)  # printed by train: the run's page in the model-training view
+    assert link.startswith(f"{url}/#/experiments/") and link.endswith(f"/runs/{run_id}?workflowType=machine_learning")
     assert summary["tracking_uri"] == url
     assert list(cwd.iterdir()) == []
 

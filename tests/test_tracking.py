@@ -16,6 +16,7 @@ from edpc_ray.tracking import (
     run_params,
     start_run,
     start_sweep_run,
+    ui_link,
 )
 from tests.conftest import SMOKE, smoke_config
 
@@ -100,3 +101,8 @@ def test_an_algorithm_keeps_its_colour_whatever_else_is_plotted(others):
     assert algorithm_colour("edpc (best of 3)") == algorithm_colour("edpc") == "C5"
     colours = [algorithm_colour(a) for a in ["edpc", *others]]
     assert len(set(colours)) == len(colours)
+
+
+def test_no_ui_link_without_a_server(tmp_path):
+    config = smoke_config(tmp_path)
+    assert ui_link(config.tracking_uri, start_run(config, config.tracking_uri, "x")) is None
