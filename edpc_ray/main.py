@@ -305,7 +305,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     failed = [r for r in results if "error" in r]
     for r in failed:
         print(f"FAILED {r['trial']}: {r['error']}")
-    if results:
+    if results and results[0]["sweep"]:
         sweep = results[0]["sweep"]
         print(f"sweep {sweep}: MLflow parent run {results[0]['parent_run_id']}; table and plot: report --config "
               f"{args.config} --sweep {sweep}" + (f"; continue: sweep --config {args.config} --resume {sweep}"

@@ -8,7 +8,8 @@ at their last finished stage, finished ones are kept.
 
 Each trial's placement group is sized exactly by its own population (one bundle for the trial function, K for
 the individuals; a K = 1 baseline reserves one): an actor beyond the reserved bundles would wait forever. Grid
-points whose results record exists already (``results_dir``) are not trained: their trial reports the record.
+points whose results record exists already (``results_dir``) are not trained: their trial reports the record
+(when every point has one, no trial starts).
 """
 
 from __future__ import annotations
@@ -190,12 +191,19 @@ def run_sweep(
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
     base = resolved_base(config)
     points = grid_points(grid, seeds)
-    total = ray.cluster_resources().get("CPU", 0.0)
     configs = [point_config(base, p) for p in points]  # every point validated before any trial
+    recorded = []
     for point, point_cfg in zip(points, configs, strict=True):
         record = existing_record(point_cfg)
         if record is not None:
-            check_record_matches(point_cfg, record)
+            test = check_record_matches(point_cfg, record)["test"]["reward"]
+            name = trial_name(point_cfg, point)
+            print(f"[edpc] sweep: skip {name}: its record exists at {record}", flush=True)
+            recorded.append({"trial": name, "test_reward": test, "run_id": f"(record {record.name})"})
+    if not resume and points and len(recorded) == len(points):  # nothing to run: no Tune, no MLflow run
+        return sorted(({**r, "sweep": None, "parent_run_id": None} for r in recorded), key=lambda r: r["trial"])
+    total = ray.cluster_resources().get("CPU", 0.0)
+    for point, point_cfg in zip(points, configs, strict=True):
         need = sum(b["CPU"] for b in _bundles(point_cfg, total))
         if need > total + 1e-9 and not os.environ.get("RAY_ADDRESS"):  # a local Ray cannot grow
             raise ConfigError(

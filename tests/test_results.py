@@ -183,8 +183,8 @@ def test_sweep_skips_points_whose_record_exists(records_dir, capsys):
     sets = [f"results_dir={records_dir.parent}", "name=repro", "curriculum.stage_agents=[3, 6]", "env.noise_rate=3"]
     config = load_config(SMOKE, [*sets, "curriculum.stage_episodes=[64, 64]"])  # as the records were made
     out = run_sweep(config, {"algorithm": ["edpc", "epc"]}, seeds=2)  # every point recorded: no trial starts
-    assert [r["trial"] for r in out] == ["algorithm=edpc,seed=0", "algorithm=edpc,seed=1",
-                                         "algorithm=epc,seed=0", "algorithm=epc,seed=1"]  # fmt: skip
+    assert [r["trial"] for r in out] == ["edpc-sigma3-seed0", "edpc-sigma3-seed1",
+                                         "epc-sigma3-seed0", "epc-sigma3-seed1"]  # fmt: skip
     assert [r["test_reward"] for r in out] == [40.0, 44.0, 10.0, 20.0]
     assert capsys.readouterr().out.count("its record exists") == 4
     other = load_config(SMOKE, [*sets, "curriculum.stage_episodes=[640, 640]"])  # another schedule: not its result
@@ -271,4 +271,5 @@ def test_sweep_trials_write_records_to_a_resolved_path_then_skip(ray_local, tmp_
     assert capsys.readouterr().out.count("its record exists") == 2
     assert [r["test_reward"] for r in again] == pytest.approx([r["test_reward"] for r in first])
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
-    assert len(client.search_runs([client.get_experiment_by_name("sweeprec").experiment_id])) == 2
+    runs = client.search_runs([client.get_experiment_by_name("sweeprec").experiment_id])
+    assert sorted(r.data.tags.get("sweep_parent", "child") for r in runs) == ["child", "child", "true"]  # one sweep
