@@ -40,6 +40,7 @@ from edpc_ray.tracking import (
 TRIAL_CPUS = 0.01  # the trial function only waits on the controller
 CHECKPOINT_FILE = "edpc_trial.json"  # in a trial's checkpoint: its MLflow run id and finished stages
 POLL_S = 1.0  # how often a trial looks for a newly finished stage
+STOPPED = "stopped before its end (sweep --resume continues it)"
 
 
 def parse_grid(items: list[str]) -> dict[str, list[Any]]:
@@ -249,7 +250,8 @@ def run_sweep(
         except KeyboardInterrupt:
             status = "KILLED"
             raise
-        status = "FAILED" if any("error" in r for r in out) else "FINISHED"
+        errors = [r["error"] for r in out if "error" in r]
+        status = "KILLED" if STOPPED in errors else "FAILED" if errors else "FINISHED"
     finally:
         finish_run(uri, parent, status)
     out.sort(key=lambda r: r["trial"])
@@ -267,8 +269,11 @@ def check_resumable(base: dict[str, Any], sweep_id: str) -> None:
 
 def _row(base: dict[str, Any], result: Any) -> dict[str, Any]:
     """A trial's line of the sweep's table; a failed trial keeps its name, run and first error line."""
-    point = {k: v for k, v in result.config.items()}
-    row = {"trial": trial_name(point_config(base, point), point), "test_reward": float("nan"), "run_id": "-"}
+    if result.config is not None:
+        name = trial_name(point_config(base, result.config), result.config)
+    else:  # a trial that never started has no config in its result: its folder is <name>_<trial id>
+        name = Path(result.path).name.rsplit("_", 2)[0]
+    row = {"trial": name, "test_reward": float("nan"), "run_id": "-"}
     metrics = result.metrics or {}
     row.update({k: metrics[k] for k in ("test_reward", "run_id", "finished_stages") if k in metrics})
     if not isinstance(row["test_reward"], int | float):  # a record's non-finite reward is stored as null
@@ -277,7 +282,7 @@ def _row(base: dict[str, Any], result: Any) -> dict[str, Any]:
         text = str(result.error).strip().splitlines()
         row["error"] = next((line for line in reversed(text) if line.strip()), type(result.error).__name__)
     elif not math.isfinite(row["test_reward"]):  # the sweep was stopped (Ctrl-C) before this trial ended
-        row["error"] = "stopped before its end (sweep --resume continues it)"
+        row["error"] = STOPPED
     return row
 
 
