@@ -167,7 +167,7 @@ class RunConfig:
     """A whole EDPC (or baseline) run."""
 
     name: str = "edpc"  # MLflow experiment name
-    algorithm: str = "edpc"  # a preset of ALGORITHMS
+    algorithm: str = "edpc"  # edpc | epc | maddpg | r_maddpg | ra_epc | ra_epc_mutation (presets: ALGORITHMS)
     seed: int = 0
     tracking_uri: str = ""  # "" = MLFLOW_TRACKING_URI or sqlite:///<cwd>/mlflow.db
     storage_path: str = "edpc_runs"  # checkpoints: a local path or a pyarrow filesystem URI
