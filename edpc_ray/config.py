@@ -167,7 +167,7 @@ class RunConfig:
     """A whole EDPC (or baseline) run."""
 
     name: str = "edpc"  # MLflow experiment name
-    algorithm: str = "edpc"  # a preset of ALGORITHMS
+    algorithm: str = "edpc"  # edpc | epc | maddpg | r_maddpg | ra_epc | ra_epc_mutation (presets: ALGORITHMS)
     seed: int = 0
     tracking_uri: str = ""  # "" = MLFLOW_TRACKING_URI or sqlite:///<cwd>/mlflow.db
     storage_path: str = "edpc_runs"  # checkpoints: a local path or a pyarrow filesystem URI
@@ -526,3 +526,49 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
             _fail(f"--set expects key=value, got {item!r}")
         parsed[key.strip()] = parse_value(text, f"--set {item}")
     return parsed
+
+
+def _field_comments(cls: type) -> dict[str, str]:
+    """The ``# comment`` after each field of a dataclass, read from its source (empty when there is none)."""
+    import inspect
+
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    pattern = re.compile(r"^\s+(\w+): [^=\n]+=[^#\n]*#\s*(.+)$", re.M)
+    return {m.group(1): m.group(2).strip() for m in pattern.finditer(source)}
+
+
+def describe_fields(cls: type | None = None, prefix: str = "") -> list[str]:
+    """One line per config field: dotted path, default and the field's comment (the ``--help`` of train/sweep).
+
+    Presets are not applied: ``algorithm`` fills ``learner.variant``, ``evolution.*`` and ``curriculum.enabled``
+    (``ALGORITHMS``) unless the file or ``--set`` gives them."""
+    cls = cls or RunConfig
+    comments = _field_comments(cls)
+    hints = typing.get_type_hints(cls)
+    lines: list[str] = []
+    for f in dataclasses.fields(cls):
+        path = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(hints[f.name]):
+            lines.append(f"{path}:")
+            lines += describe_fields(hints[f.name], f"{path}.")
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        value = list(default) if isinstance(default, tuple) else default
+        text = f"  {path}={json_like(value)}"
+        note = comments.get(f.name, "")
+        lines.append(f"{text:<44} {note}".rstrip() if note else text)
+    return lines
+
+
+def json_like(value: Any) -> str:
+    """A default as it is written after ``--set key=`` (YAML): ``true``, ``[3, 6, 12]``, ``''``."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if value == "":
+        return "''"
+    return str(value)

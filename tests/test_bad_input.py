@@ -156,67 +156,61 @@ def test_report_refuses_a_store_that_does_not_exist(tmp_path, capsys, monkeypatc
 
 @pytest.fixture
 def fake_tune(monkeypatch):
-    """run_sweep up to the Tuner, without Ray: returns the trials' (base tree, overrides) as Tune would get them."""
+    """run_sweep up to the Tuner, without Ray: the Tuner runs no trial (what reaches it is ``sweep_points``')."""
     import ray
 
     from edpc_ray import sweep
 
-    captured: list[dict] = []
-
     class Tuner:
-        def __init__(self, trainable, param_space, run_config):
-            captured.extend(param_space["trial"]["grid_search"])
+        def __init__(self, *args, **kwargs):
+            pass
 
         def fit(self):
             return []
 
     monkeypatch.setattr(ray, "cluster_resources", lambda: {"CPU": 2.0})
     monkeypatch.setattr(sweep.tune, "Tuner", Tuner)
-    return captured
 
 
-def test_sweep_over_algorithms_keeps_preset_fields_set_with_set(tmp_path, fake_tune) -> None:
-    from edpc_ray.config import config_from_dict
-    from edpc_ray.sweep import parse_grid, run_sweep
+def _sweep_configs(tmp_path: Path, grid: list[str], sets: list[str], config_path: Path | None = None):
+    """The trials' configs as run_sweep builds them (``sweep_points``: the same function, no Ray)."""
+    from edpc_ray.sweep import parse_grid, sweep_points
 
-    sets = ["evolution.mutation=false", f"storage_path={tmp_path / 'runs'}"]
-    run_sweep(load_config(None, sets), parse_grid(["algorithm=maddpg,r_maddpg"]), seeds=1, overrides=sets)
-    configs = [config_from_dict(t["base"], t["overrides"]) for t in fake_tune]
+    sets = [*sets, f"storage_path={tmp_path / 'runs'}"]
+    config = load_config(config_path, sets)
+    return [c for _, _, c in sweep_points(config, parse_grid(grid), 1, sets, config_path)]
+
+
+def test_sweep_over_algorithms_keeps_preset_fields_set_with_set(tmp_path) -> None:
+    configs = _sweep_configs(tmp_path, ["algorithm=maddpg,r_maddpg"], ["evolution.mutation=false"])
     assert [c.algorithm for c in configs] == ["maddpg", "r_maddpg"]
     assert [c.learner.variant for c in configs] == ["maddpg", "r_maddpg"]  # each algorithm's own preset applies
     assert [c.evolution.mutation for c in configs] == [False, False]  # and the explicit setting survives
 
 
-def _sweep_configs(tmp_path: Path, trials: list, grid: list[str], sets: list[str], config_path: Path | None = None):
-    from edpc_ray.config import config_from_dict
-    from edpc_ray.sweep import parse_grid, run_sweep
-
-    sets = [*sets, f"storage_path={tmp_path / 'runs'}"]
-    config = load_config(config_path, sets)
-    run_sweep(config, parse_grid(grid), seeds=1, overrides=sets, config_path=config_path)
-    return [config_from_dict(t["base"], t["overrides"]) for t in trials]
-
-
-def test_sweep_keeps_preset_fields_the_config_file_sets(tmp_path, fake_tune) -> None:
+def test_sweep_keeps_preset_fields_the_config_file_sets(tmp_path) -> None:
     path = tmp_path / "sweep.yaml"
     path.write_text("evolution:\n  mutation: false\n")
-    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=maddpg,r_maddpg"], [], path)
+    configs = _sweep_configs(tmp_path, ["algorithm=maddpg,r_maddpg"], [], path)
     assert [c.evolution.mutation for c in configs] == [False, False]
 
 
 def test_sweep_explicit_setting_wins_over_each_swept_preset_and_is_reported(tmp_path, fake_tune, capsys) -> None:
-    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,epc"], ["evolution.mutation=false"])
+    from edpc_ray.sweep import parse_grid, run_sweep
+
+    configs = _sweep_configs(tmp_path, ["algorithm=edpc,epc"], ["evolution.mutation=false"])
     assert [(c.learner.variant, c.evolution.mutation) for c in configs] == [("ra_maddpg", False), ("a_maddpg", False)]
+    sets = ["evolution.mutation=false", f"storage_path={tmp_path / 'runs'}", f"tracking_uri=sqlite:///{tmp_path}/m.db"]
+    run_sweep(load_config(None, sets), parse_grid(["algorithm=edpc,epc"]), seeds=1, overrides=sets)
     out = capsys.readouterr().out
     assert "evolution.mutation=False (set explicitly) overrides algorithm=edpc's preset evolution.mutation=True" in out
-    assert "algorithm=epc" not in out  # epc's preset agrees
+    assert "algorithm=epc's preset" not in out  # epc's preset agrees
 
 
-def test_sweep_accepts_settings_that_agree_and_grid_axes_over_preset_fields(tmp_path, fake_tune) -> None:
-    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=epc,ra_epc"], ["evolution.mutation=false"])
+def test_sweep_accepts_settings_that_agree_and_grid_axes_over_preset_fields(tmp_path) -> None:
+    configs = _sweep_configs(tmp_path, ["algorithm=epc,ra_epc"], ["evolution.mutation=false"])
     assert [(c.learner.variant, c.evolution.mutation) for c in configs] == [("a_maddpg", False), ("ra_maddpg", False)]
-    fake_tune.clear()
-    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,epc", "evolution.mutation=false,true"], [])
+    configs = _sweep_configs(tmp_path, ["algorithm=edpc,epc", "evolution.mutation=false,true"], [])
     got = [(c.algorithm, c.evolution.mutation) for c in configs]
     assert got == [("edpc", False), ("edpc", True), ("epc", False), ("epc", True)]  # an axis is each point's own
 
@@ -226,12 +220,11 @@ def test_sweep_refuses_bad_points_before_ray(no_ray, tmp_path, capsys) -> None:
     code = main.cli(["sweep", "--config", str(SMOKE), "--grid", "algorithm=maddpg,edpc", *sets])
     err = capsys.readouterr().err
     assert code == 2, err
-    assert "sweep point algorithm=edpc,seed=0" in err and "MLP networks" in err
+    assert "sweep point algorithm=edpc-seed=0" in err and "MLP networks" in err
 
 
-def test_sweep_gives_an_explicit_population_size_to_the_k1_baselines(tmp_path, fake_tune) -> None:
-    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,maddpg"], [])
+def test_sweep_gives_an_explicit_population_size_to_the_k1_baselines(tmp_path) -> None:
+    configs = _sweep_configs(tmp_path, ["algorithm=edpc,maddpg"], [])
     assert [c.evolution.population_size for c in configs] == [3, 1]  # the presets: K = 1 for the baselines
-    fake_tune.clear()
-    configs = _sweep_configs(tmp_path, fake_tune, ["algorithm=edpc,maddpg"], ["evolution.population_size=2"])
+    configs = _sweep_configs(tmp_path, ["algorithm=edpc,maddpg"], ["evolution.population_size=2"])
     assert [c.evolution.population_size for c in configs] == [2, 2]  # unless the user asks for more

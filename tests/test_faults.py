@@ -96,7 +96,7 @@ def test_resume_after_stopping_the_driver_mid_stage(tmp_path):
     assert controller["finished_stages"] == [0]
     client = _mlflow(tmp_path)
     assert client.get_run(run_id).info.status == "KILLED"
-    assert _steps(client, run_id, "train/stage2/ind0/true_reward")[:2] == [16, 32]  # the partial stage was logged
+    assert _steps(client, run_id, "train/N6/ind0/true_reward")[:2] == [16, 32]  # the partial stage was logged
 
     second = _cli(["train", "--resume", run_id, *sets], tmp_path)
     text, _ = second.communicate(timeout=300)
@@ -110,9 +110,9 @@ def test_resume_after_stopping_the_driver_mid_stage(tmp_path):
     assert _steps(client, run_id, "train/true_reward") == [16, 32, 48, 64, 80, 96, 112, 128]
     assert _steps(client, run_id, "train/n_agents") == [16, 32, 48, 64, 80, 96, 112, 128]
     for k in range(3):
-        assert _steps(client, run_id, f"train/stage2/ind{k}/true_reward") == [16, 32, 48, 64]
-        assert _steps(client, run_id, f"train/stage2/ind{k}/critic_loss") == [16, 32, 48, 64]
-        assert _steps(client, run_id, f"validate/stage1/ind{k}/fitness") == [0]
+        assert _steps(client, run_id, f"train/N6/ind{k}/true_reward") == [16, 32, 48, 64]
+        assert _steps(client, run_id, f"train/N6/ind{k}/critic_loss") == [16, 32, 48, 64]
+        assert _steps(client, run_id, f"validate/N3/ind{k}/fitness") == [0]
     assert _steps(client, run_id, "validate/mean_fitness") == [1]
 
 

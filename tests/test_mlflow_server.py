@@ -110,6 +110,10 @@ def test_smoke_run_against_an_mlflow_server(ray_local, mlflow_server, tmp_path, 
     assert config.tracking_uri == ""
     summary = run_training(config)
     run_id = summary["run_id"]
+    from edpc_ray.tracking import ui_link
+
+    link = ui_link(url, run_id)  # printed by train: the run's page in the model-training view
+    assert link.startswith(f"{url}/#/experiments/") and link.endswith(f"/runs/{run_id}?workflowType=machine_learning")
     assert summary["tracking_uri"] == url
     assert list(cwd.iterdir()) == []
 
@@ -132,7 +136,7 @@ def test_smoke_run_against_an_mlflow_server(ray_local, mlflow_server, tmp_path, 
     history = _get(url, f"{API}/metrics/get-history", run_id=run_id, metric_key="train/true_reward")["metrics"]
     steps = [m["step"] for m in history]
     assert len(steps) >= 2 and steps == sorted(steps) and steps[-1] == 64 + 32  # episodes of both stages
-    stage1 = _get(url, f"{API}/metrics/get-history", run_id=run_id, metric_key="train/stage1/ind0/true_reward")
+    stage1 = _get(url, f"{API}/metrics/get-history", run_id=run_id, metric_key="train/N3/ind0/true_reward")
     assert max(m["step"] for m in stage1["metrics"]) == 64
 
     root = {f["path"] for f in _get(url, f"{API}/artifacts/list", run_id=run_id).get("files", [])}
