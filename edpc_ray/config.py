@@ -55,12 +55,16 @@ class LearnerConfig:
     nature_lambda: float = 1.0  # lambda of the nature loss MSE(r^, r~) + lambda * mean(r^)
     nature_reward: str = "online"  # which Nat gives the critic target's reward (eq. 11): online | target (Nat')
     replay_capacity: int = 1_000_000  # transitions (joint steps of one game)
-    dtype: str = "float32"  # float32 | bfloat16 (autocast of the update's matmuls)
+    dtype: str = "float32"  # auto | float32 | bfloat16 (autocast of the update's matmuls); auto: bf16 if native
+    food_relations: bool = False  # attention: each food also carries the nearest other agent's distance to it
+    entity_embed: int = 0  # attention: width of the per-entity embedding keys/values come from (0: linear keys)
 
     def __post_init__(self) -> None:
         _choice("learner.variant", self.variant, VARIANTS)
-        _choice("learner.dtype", self.dtype, DTYPES)
+        _choice("learner.dtype", self.dtype, ("auto", *DTYPES))
         _choice("learner.nature_reward", self.nature_reward, NATURE_REWARDS)
+        if self.entity_embed < 0:
+            _fail(f"learner.entity_embed must be >= 0 (0 = linear keys), got {self.entity_embed}")
         for name in ("hidden", "batch_size", "update_every", "replay_capacity"):
             _positive(f"learner.{name}", getattr(self, name))
         for name in ("lr_actor", "lr_critic", "lr_nature", "grad_clip"):

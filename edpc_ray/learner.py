@@ -21,9 +21,12 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
+import platform
 import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 from torch import Tensor, nn
@@ -56,6 +59,52 @@ def keep_freed_memory() -> bool:
         ok = False
     _allocator_tuned = ok
     return ok
+
+
+CPUINFO = Path("/proc/cpuinfo")
+NATIVE_BF16_FLAGS = ("avx512_bf16", "amx_bf16")  # either runs bf16 matmuls in hardware
+
+
+@functools.cache
+def cpu_flags(cpuinfo: Path = CPUINFO) -> frozenset[str]:
+    """The CPU's feature flags from /proc/cpuinfo (empty where there is none, e.g. macOS)."""
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        if line.startswith(("flags", "Features")):
+            return frozenset(line.partition(":")[2].split())
+    return frozenset()
+
+
+@functools.cache
+def cpu_model(cpuinfo: Path = CPUINFO) -> str:
+    try:
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def native_bf16(device: torch.device, flags: frozenset[str] | None = None) -> bool:
+    """Whether ``device`` runs bf16 matmuls natively: CUDA (compute capability >= 8.0: Ampere's bf16 tensor
+    cores), or a CPU with avx512_bf16 or AMX. Without them the CPU emulates bf16, ~100x slower than fp32."""
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.get_device_capability(device)[0] >= 8
+    if device.type != "cpu":
+        return False
+    flags = cpu_flags() if flags is None else flags
+    return any(f in flags for f in NATIVE_BF16_FLAGS)
+
+
+def resolve_dtype(dtype: str, device: torch.device, flags: frozenset[str] | None = None) -> str:
+    """``learner.dtype`` -> "float32" or "bfloat16"; "auto" is bf16 exactly where it is native."""
+    if dtype == "auto":
+        return "bfloat16" if native_bf16(device, flags) else "float32"
+    return dtype
 
 
 def make_adam(params: Iterable[nn.Parameter], lr: float) -> torch.optim.Adam:
@@ -108,7 +157,11 @@ class AgentSetLearner(nn.Module):
         super().__init__()
         self.config, self.n_agents, self.n_foods = config, n_agents, n_foods
         self.generator, self.device = generator, device
-        self.policy, self.critic, nature = build_networks(config.attention, n_agents, n_agents, n_foods, config.hidden)
+        self.dtype = resolve_dtype(config.dtype, device)  # what the update's autocast runs in
+        self.policy, self.critic, nature = build_networks(
+            config.attention, n_agents, n_agents, n_foods, config.hidden,
+            food_relations=config.food_relations, entity_embed=config.entity_embed,
+        )  # fmt: skip
         self.nature = nature if config.nature else None
         self.policy_target, self.critic_target, self.nature_target = (
             _frozen_copy(m) if m is not None else None for m in (self.policy, self.critic, self.nature)
@@ -139,7 +192,7 @@ class AgentSetLearner(nn.Module):
         return actions.transpose(0, 1)
 
     def _autocast(self) -> contextlib.AbstractContextManager:
-        if self.config.dtype == "bfloat16":
+        if self.dtype == "bfloat16":
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 

@@ -31,6 +31,8 @@ from torch import Tensor, nn
 from edpc_ray.envs.food_collection import FOOD_DIM, N_ACTIONS, OTHER_DIM, SELF_DIM, EntityObs, flatten_obs
 
 FOOD_FEATURES = FOOD_DIM + 1  # relative position and distance
+FOOD_RELATION_FEATURES = FOOD_FEATURES + 2  # ... and the nearest other agent's distance to it, and the margin
+NO_OTHER_DISTANCE = 3.0  # "nearest other agent" when there is none: farther than any two points of the world
 OTHER_FEATURES = OTHER_DIM + 1  # relative position, velocity and distance
 DEFAULT_HEADS = 4
 BMM_MIN_AGENTS = 8  # eq. 13-15 over N agents: broadcast below, bmm from here (measured crossover, one thread)
@@ -65,9 +67,24 @@ class StackedLinear(nn.Module):
         return y.reshape(owners, *x.shape[:-1], -1)
 
 
-def entity_features(obs: EntityObs) -> tuple[Tensor, Tensor]:
-    """Foods [..., L, 3] and other agents [..., N-1, 5] with their distance appended."""
-    foods = torch.cat([obs.foods, obs.foods.norm(dim=-1, keepdim=True)], -1)
+def entity_features(obs: EntityObs, food_relations: bool = False) -> tuple[Tensor, Tensor]:
+    """Foods [..., L, 3 or 5] and other agents [..., N-1, 5] with their distance appended.
+
+    With ``food_relations`` each food also carries d_other, the distance from the nearest other agent to it,
+    and the margin |d| - d_other (negative: the observer is the nearest agent to that food). A score linear in
+    these features can then prefer "the food nobody else is closer to", which linear keys over position and
+    distance alone cannot express. Both are functions of o_i and invariant to N (a min over the others).
+    """
+    dist = obs.foods.norm(dim=-1, keepdim=True)  # [..., L, 1]
+    parts = [obs.foods, dist]
+    if food_relations:
+        rel = obs.others[..., :2]  # [..., N-1, 2]
+        if rel.shape[-2] == 0:
+            nearest = torch.full_like(dist, NO_OTHER_DISTANCE)
+        else:  # other k to food l: food_l - other_k, both relative to the observer
+            nearest = (obs.foods.unsqueeze(-3) - rel.unsqueeze(-2)).norm(dim=-1).amin(-2).unsqueeze(-1)
+        parts += [nearest, dist - nearest]
+    foods = torch.cat(parts, -1)
     others = torch.cat([obs.others, obs.others[..., :2].norm(dim=-1, keepdim=True)], -1)
     return foods, others
 
@@ -106,11 +123,23 @@ class EntityAttention(nn.Module):
     softmax), context = relu(W_v [sum_e alpha_he x_e]_h): attention computed in the F-dim feature space.
     """
 
-    def __init__(self, owners: int, hidden: int, features: int, heads: int) -> None:
+    def __init__(self, owners: int, hidden: int, features: int, heads: int, embed: int = 0) -> None:
         super().__init__()
-        self.heads, self.features = heads, features
-        self.query = StackedLinear(owners, hidden, heads * features)
-        self.value = StackedLinear(owners, heads * features, hidden)
+        self.heads = heads
+        # embed > 0: keys and values are relu(W_e x + b_e) of width embed (EPC's entity embedding) instead of x
+        self.embed = StackedLinear(owners, features, embed) if embed else None
+        self.features = embed or features  # the width attention runs in
+        self.query = StackedLinear(owners, hidden, heads * self.features)
+        self.value = StackedLinear(owners, heads * self.features, hidden)
+
+    def keys(self, entities: Tensor) -> Tensor:
+        """[S, E, F] (shared) or [O, S, E, F] -> what attention scores and pools: the features themselves, or
+        each owner's embedding of them [O, S, E, embed]."""
+        if self.embed is None:
+            return entities
+        if entities.dim() == 3:
+            return F.relu(self.embed.shared(entities), inplace=True)
+        return F.relu(self.embed(entities), inplace=True)
 
     def forward(self, embedding: Tensor, entities: Tensor) -> Tensor:
         """embedding [O, *S, H]; entities [O, *S, E, F] (each owner its own) or [*S, E, F] (seen by every
@@ -118,7 +147,7 @@ class EntityAttention(nn.Module):
         if entities.shape[-2] == 0:
             return embedding.new_zeros(embedding.shape)
         flat = embedding.reshape(embedding.shape[0], -1, embedding.shape[-1])
-        pooled = attend(self.query(flat), _flat_entities(entities, embedding.dim()), self.heads)
+        pooled = attend(self.query(flat), self.keys(_flat_entities(entities, embedding.dim())), self.heads)
         return F.relu(self.value(pooled)).reshape(embedding.shape)
 
     @property
@@ -136,11 +165,14 @@ def _flat_entities(entities: Tensor, embedding_dim: int) -> Tensor:
 class ObsEncoder(nn.Module):
     """Encodes an observation (plus, for critics, an action) to [self, food context, other context] -> H."""
 
-    def __init__(self, owners: int, hidden: int, heads: int, extra: int = 0) -> None:
+    def __init__(
+        self, owners: int, hidden: int, heads: int, extra: int = 0, food_features: int = FOOD_FEATURES,
+        entity_embed: int = 0,
+    ) -> None:  # fmt: skip
         super().__init__()
         self.self_embed = StackedLinear(owners, SELF_DIM + extra, hidden)
-        self.food_attention = EntityAttention(owners, hidden, FOOD_FEATURES, heads)
-        self.other_attention = EntityAttention(owners, hidden, OTHER_FEATURES, heads)
+        self.food_attention = EntityAttention(owners, hidden, food_features, heads, entity_embed)
+        self.other_attention = EntityAttention(owners, hidden, OTHER_FEATURES, heads, entity_embed)
         self.out = StackedLinear(owners, 3 * hidden, hidden)
 
     def forward(self, self_in: Tensor, foods: Tensor, others: Tensor) -> Tensor:
@@ -163,10 +195,14 @@ class ObsEncoder(nn.Module):
             if entities.shape[-2] == 0:  # a game of one agent has no others
                 parts.append(s.new_zeros(s.shape))
                 continue
-            pooled = attend(q_part, _flat_entities(entities, self_pre.dim()), attention.heads)
+            pooled = attend(q_part, attention.keys(_flat_entities(entities, self_pre.dim())), attention.heads)
             parts.append(F.relu(attention.value(pooled), inplace=True))
         out = F.relu(self.out(torch.cat(parts, -1)), inplace=True)
         return out.reshape(self_pre.shape)
+
+
+def _food_features(food_relations: bool) -> int:
+    return FOOD_RELATION_FEATURES if food_relations else FOOD_FEATURES
 
 
 def _per_owner(obs: EntityObs, owner_agents: Tensor) -> EntityObs:
@@ -177,15 +213,20 @@ def _per_owner(obs: EntityObs, owner_agents: Tensor) -> EntityObs:
 class AttentionPolicy(nn.Module):
     """pi_i(o_i): entity attention over the foods and other agents in o_i, then a head to 5 logits."""
 
-    def __init__(self, owners: int, hidden: int = 64, heads: int = DEFAULT_HEADS) -> None:
+    def __init__(
+        self, owners: int, hidden: int = 64, heads: int = DEFAULT_HEADS, food_relations: bool = False,
+        entity_embed: int = 0,
+    ) -> None:  # fmt: skip
         super().__init__()
-        self.encoder = ObsEncoder(owners, hidden, heads)
+        self.food_relations = food_relations
+        self.encoder = ObsEncoder(owners, hidden, heads, food_features=_food_features(food_relations),
+                                  entity_embed=entity_embed)  # fmt: skip
         self.head = StackedLinear(owners, hidden, N_ACTIONS)
 
     def forward(self, obs: EntityObs, owner_agents: Tensor) -> Tensor:
         """obs with leading [M, N] -> logits [O, M, 5] of owner o acting as agent owner_agents[o]."""
         own = _per_owner(obs, owner_agents)
-        foods, others = entity_features(own)
+        foods, others = entity_features(own, self.food_relations)
         return self.head(self.encoder(own.self_, foods, others))
 
 
@@ -196,9 +237,14 @@ class AttentionCritic(nn.Module):
     v_i = sum_j alpha_ij h_ij; output F2([F1(h_ii), v_i]) with F1 one layer, F2 two layers.
     """
 
-    def __init__(self, owners: int, hidden: int = 64, heads: int = DEFAULT_HEADS) -> None:
+    def __init__(
+        self, owners: int, hidden: int = 64, heads: int = DEFAULT_HEADS, food_relations: bool = False,
+        entity_embed: int = 0,
+    ) -> None:  # fmt: skip
         super().__init__()
-        self.encoder = ObsEncoder(owners, hidden, heads, extra=N_ACTIONS)
+        self.food_relations = food_relations
+        self.encoder = ObsEncoder(owners, hidden, heads, extra=N_ACTIONS, food_features=_food_features(food_relations),
+                                  entity_embed=entity_embed)  # fmt: skip
         self.w_h = StackedLinear(owners, hidden, hidden)
         self.w_l = StackedLinear(owners, hidden, hidden)
         self.f1 = StackedLinear(owners, hidden, hidden)
@@ -215,7 +261,7 @@ class AttentionCritic(nn.Module):
         token h_ii depends on own_actions (eq. 13 sums over j != i), so it is encoded separately, and the
         others' tokens are encoded without an autograd graph unless a critic parameter requires a gradient.
         """
-        foods, others = entity_features(obs)
+        foods, others = entity_features(obs, self.food_relations)
         self_in = torch.cat([obs.self_, actions], -1)  # [M, N, 9]
         enc = self.encoder
         track = own_actions is None or any(p.requires_grad for p in self.parameters())
@@ -226,7 +272,7 @@ class AttentionCritic(nn.Module):
             h_own = h.gather(2, index).squeeze(2)  # [O, M, H]
         else:
             own = _per_owner(obs, owner_agents)
-            own_foods, own_others = entity_features(own)
+            own_foods, own_others = entity_features(own, self.food_relations)
             h_own = enc(torch.cat([own.self_, own_actions], -1), own_foods, own_others)
         return self.head(h, h_own, owner_agents)
 
@@ -292,14 +338,15 @@ class MLPCritic(nn.Module):
 
 
 def build_networks(
-    attention: bool, owners: int, n_agents: int, n_foods: int, hidden: int, heads: int = DEFAULT_HEADS
-) -> tuple[nn.Module, nn.Module, nn.Module]:
+    attention: bool, owners: int, n_agents: int, n_foods: int, hidden: int, heads: int = DEFAULT_HEADS,
+    food_relations: bool = False, entity_embed: int = 0,
+) -> tuple[nn.Module, nn.Module, nn.Module]:  # fmt: skip
     """(policy, critic, nature) for one agent set; nature has the critic's architecture (eq. 12)."""
     if attention:
         return (
-            AttentionPolicy(owners, hidden, heads),
-            AttentionCritic(owners, hidden, heads),
-            AttentionCritic(owners, hidden, heads),
+            AttentionPolicy(owners, hidden, heads, food_relations, entity_embed),
+            AttentionCritic(owners, hidden, heads, food_relations, entity_embed),
+            AttentionCritic(owners, hidden, heads, food_relations, entity_embed),
         )
     from edpc_ray.envs.food_collection import flat_obs_dim
 

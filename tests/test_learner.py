@@ -12,7 +12,14 @@ from torch import nn
 from edpc_ray.config import VARIANTS, LearnerConfig
 from edpc_ray.envs.food_collection import observe
 from edpc_ray.envs.uncertainty import RewardNoise
-from edpc_ray.learner import AgentSetLearner, clip_grad_norm_per_agent, polyak_update
+from edpc_ray.learner import (
+    AgentSetLearner,
+    clip_grad_norm_per_agent,
+    cpu_flags,
+    native_bf16,
+    polyak_update,
+    resolve_dtype,
+)
 from edpc_ray.nets import StackedLinear, owner_slice
 from edpc_ray.replay import Batch
 
@@ -222,9 +229,68 @@ def test_benches_run_quick(capsys: pytest.CaptureFixture[str]) -> None:
     assert "stacked upd/s" in out and "env-steps/s" in out
 
 
-def test_bfloat16_update_runs() -> None:
-    stats = _learner(dtype="bfloat16").update(_batch())
-    assert all(torch.isfinite(torch.tensor([stats.critic_loss, stats.actor_loss, stats.nature_loss])))
+def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:
+    """``bench learn --quick`` trains from scratch, validates against random and scripted, prints the table."""
+    from edpc_ray.bench import learn as bench_learn
+
+    assert bench_learn.main(["--quick"]) == 0
+    out = capsys.readouterr().out
+    assert "edpc_ray bench learn: CPU" in out and "torch thread" in out
+    assert "upd@50%" in out and "fin/best" in out
+    table = out.split("target")[-1].strip().splitlines()
+    assert len(table) == 1 and table[0].split()[:2] == ["2", "0"]
+
+
+def test_bench_learn_overrides() -> None:
+    from edpc_ray.bench.learn import parse_overrides
+
+    assert parse_overrides(["hidden=32", "lr_actor=3e-3", "food_relations=false"]) == {
+        "hidden": 32, "lr_actor": 3e-3, "food_relations": False,
+    }  # fmt: skip
+    with pytest.raises(ValueError, match="learner field"):
+        parse_overrides(["no_such_field=1"])
+
+
+def test_cpu_flags_and_native_bf16_detection(tmp_path) -> None:
+    amx = tmp_path / "amx"
+    amx.write_text("processor\t: 0\nmodel name\t: Some Xeon\nflags\t\t: fpu avx512f avx512_bf16 amx_bf16 amx_tile\n")
+    plain = tmp_path / "plain"
+    plain.write_text("processor\t: 0\nflags\t\t: fpu sse avx2 avx512f\n")
+    assert {"avx512_bf16", "amx_bf16"} <= cpu_flags(amx)
+    assert "avx512_bf16" not in cpu_flags(plain)
+    assert cpu_flags(tmp_path / "missing") == frozenset()
+    cpu = torch.device("cpu")
+    assert native_bf16(cpu, cpu_flags(amx)) and not native_bf16(cpu, cpu_flags(plain))
+    assert native_bf16(cpu, frozenset({"amx_bf16"})) and native_bf16(cpu, frozenset({"avx512_bf16"}))
+    assert resolve_dtype("auto", cpu, cpu_flags(amx)) == "bfloat16"
+    assert resolve_dtype("auto", cpu, cpu_flags(plain)) == "float32"
+    assert resolve_dtype("float32", cpu, cpu_flags(amx)) == "float32"
+    assert resolve_dtype("bfloat16", cpu, cpu_flags(plain)) == "bfloat16"  # asked for explicitly: honoured
+    if not torch.cuda.is_available():
+        assert not native_bf16(torch.device("cuda"), frozenset({"amx_bf16"}))
+
+
+def test_auto_dtype_follows_this_machine() -> None:
+    learner = _learner(dtype="auto")
+    assert learner.dtype == ("bfloat16" if native_bf16(torch.device("cpu")) else "float32")
+
+
+def test_bfloat16_update_is_finite_and_close_to_float32() -> None:
+    """A bf16-autocast update gives finite losses near the fp32 ones and moves the weights the same way."""
+    fp32, bf16, batch = _learner(dtype="float32"), _learner(dtype="bfloat16"), _batch(samples=128)
+    before = _params(fp32.policy) + _params(fp32.critic)
+    a, b = fp32.update(batch), bf16.update(batch)
+    for name in ("critic_loss", "actor_loss", "nature_loss", "q_mean", "nature_mean"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert torch.isfinite(torch.tensor(y)), (name, y)
+        assert abs(x - y) <= 0.05 * abs(x) + 0.02, (name, x, y)
+    after32 = _params(fp32.policy) + _params(fp32.critic)
+    after16 = _params(bf16.policy) + _params(bf16.critic)
+    step32 = torch.cat([(x - w).flatten() for x, w in zip(after32, before, strict=True)])
+    step16 = torch.cat([(x - w).flatten() for x, w in zip(after16, before, strict=True)])
+    assert all(p.dtype == torch.float32 for p in bf16.parameters())  # master weights stay fp32
+    assert torch.isfinite(step16).all()
+    assert torch.nn.functional.cosine_similarity(step32, step16, dim=0) > 0.9
 
 
 @pytest.mark.parametrize("variant", ["ra_maddpg", "maddpg"])

@@ -49,6 +49,9 @@ def _networks(kind: str, owners: int = N_AGENTS) -> nn.Module:
     return {
         "attention_policy": lambda: AttentionPolicy(owners, HIDDEN, HEADS),
         "attention_critic": lambda: AttentionCritic(owners, HIDDEN, HEADS),
+        # food relation features and an entity embedding before attention (LearnerConfig options)
+        "rich_policy": lambda: AttentionPolicy(owners, HIDDEN, HEADS, food_relations=True, entity_embed=8),
+        "rich_critic": lambda: AttentionCritic(owners, HIDDEN, HEADS, food_relations=True, entity_embed=8),
         "mlp_policy": lambda: MLPPolicy(owners, obs_dim, HIDDEN),
         "mlp_critic": lambda: MLPCritic(owners, N_AGENTS, obs_dim, HIDDEN),
     }[kind]()
@@ -61,7 +64,9 @@ def _run(net: nn.Module, owner_agents: Tensor, own_actions: Tensor | None = None
     return net(obs, _actions((SAMPLES, N_AGENTS)), owner_agents, own_actions=own_actions)
 
 
-@pytest.mark.parametrize("kind", ["attention_policy", "attention_critic", "mlp_policy", "mlp_critic"])
+@pytest.mark.parametrize(
+    "kind", ["attention_policy", "attention_critic", "rich_policy", "rich_critic", "mlp_policy", "mlp_critic"]
+)
 @pytest.mark.parametrize("own_path", [False, True])
 def test_stacked_equals_each_agent_alone(kind: str, own_path: bool) -> None:
     """Slice k of every stacked parameter, as a 1-owner network acting as agent k, gives the same output and
@@ -184,6 +189,37 @@ def test_attention_critic_any_agent_count(n_agents: int) -> None:
     owner_agents = torch.tensor([1, 0, 1])
     q = critic(obs, actions, owner_agents)
     assert q.shape == (3, SAMPLES) and bool(torch.isfinite(q).all())
+    for o in range(3):
+        q_o = owner_slice(critic, [o])(obs, actions, owner_agents[o : o + 1])
+        torch.testing.assert_close(q_o[0], q[o], atol=TOL, rtol=TOL)
+
+
+def test_food_relation_features() -> None:
+    """Each food's nearest-other-agent distance and the margin, against a brute-force loop; N = 1 has none."""
+    obs = _obs()
+    foods, _ = entity_features(obs, food_relations=True)
+    assert foods.shape == (SAMPLES, N_AGENTS, N_FOODS, 5)
+    for m in range(SAMPLES):
+        for i in range(N_AGENTS):
+            for l in range(N_FOODS):
+                food = obs.foods[m, i, l]
+                nearest = min((food - obs.others[m, i, k, :2]).norm() for k in range(N_AGENTS - 1))
+                torch.testing.assert_close(foods[m, i, l, 3], nearest)
+                torch.testing.assert_close(foods[m, i, l, 4], food.norm() - nearest)
+    alone, _ = entity_features(_obs(1, 2), food_relations=True)
+    assert bool(torch.isfinite(alone).all()) and alone.shape[-1] == 5
+
+
+@pytest.mark.parametrize("n_agents", [1, 2, 6])
+def test_rich_networks_any_agent_count(n_agents: int) -> None:
+    """With food relations and entity embeddings the networks still have no weight that depends on N or L."""
+    critic = AttentionCritic(3, HIDDEN, HEADS, food_relations=True, entity_embed=8)
+    policy = AttentionPolicy(3, HIDDEN, HEADS, food_relations=True, entity_embed=8)
+    obs, actions = _obs(n_agents, 5), _actions((SAMPLES, n_agents))
+    owner_agents = torch.tensor([0, 0, 0]) if n_agents == 1 else torch.tensor([1, 0, 1])
+    q, logits = critic(obs, actions, owner_agents), policy(obs, owner_agents)
+    assert q.shape == (3, SAMPLES) and logits.shape == (3, SAMPLES, 5)
+    assert bool(torch.isfinite(q).all()) and bool(torch.isfinite(logits).all())
     for o in range(3):
         q_o = owner_slice(critic, [o])(obs, actions, owner_agents[o : o + 1])
         torch.testing.assert_close(q_o[0], q[o], atol=TOL, rtol=TOL)

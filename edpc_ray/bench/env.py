@@ -10,14 +10,12 @@ best of a few timed repeats (the least disturbed by other work on the machine).
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 from typing import NamedTuple
 
 import numpy as np
 import torch
 
-from edpc_ray.bench import best_rate
+from edpc_ray.bench import best_rate, machine_header
 from edpc_ray.envs.food_collection import EPISODE_LENGTH, N_ACTIONS, FoodCollection, GameConfig
 
 DEFAULT_AGENTS = (3, 6, 12, 24)
@@ -128,8 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         rows = run(tuple(args.agents), tuple(args.batch), seconds, repeats, args.noise_rate)
     finally:
         torch.set_num_threads(threads)
-    machine = f"{os.cpu_count()} CPUs, {platform.processor() or platform.machine()}"
-    print(f"edpc_ray bench env: torch {torch.__version__}, one thread ({machine}); core: noise sigma="
+    print(machine_header("env", threads=1))
+    print(f"core: noise sigma="
           f"{args.noise_rate}, check=False, inference_mode; reference: mpe2 simple_spread_v3 (continuous); "
           f"best of {repeats} x >= {seconds} s")  # fmt: skip
     print(format_table(rows))

@@ -13,8 +13,6 @@ it is compared with the peak of one big square matmul measured in the same run (
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 from collections.abc import Callable
 from typing import NamedTuple
@@ -23,10 +21,10 @@ import torch
 from torch import Tensor, nn
 from torch.utils.flop_counter import FlopCounterMode
 
-from edpc_ray.bench import best_rate
+from edpc_ray.bench import best_rate, machine_header
 from edpc_ray.config import LearnerConfig
 from edpc_ray.envs.food_collection import observe
-from edpc_ray.learner import AgentSetLearner, clip_grad_norm_per_agent, make_adam, polyak_update
+from edpc_ray.learner import AgentSetLearner, clip_grad_norm_per_agent, make_adam, native_bf16, polyak_update
 from edpc_ray.nets import gumbel_softmax, owner_slice
 from edpc_ray.replay import Batch
 
@@ -37,6 +35,7 @@ TARGET_AGENTS, TARGET_RATIO, TARGET_PEAK_FRACTION = 12, 3.0, 0.30
 class Row(NamedTuple):
     n_agents: int
     batch_size: int
+    dtype: str  # what the stacked update's autocast ran in (the loop reference is always fp32)
     stacked_updates_per_s: float
     loop_updates_per_s: float
     stacked_gflop: float  # matmul GFLOP of one stacked update
@@ -145,31 +144,49 @@ def count_gflop(step: Callable[[], None]) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def measure(n_agents: int, batch_size: int, config: LearnerConfig, seconds: float, repeats: int) -> Row:
+def measure(
+    n_agents: int, batch_size: int, config: LearnerConfig, seconds: float, repeats: int, loop: bool = True
+) -> Row:
+    """Updates/s of the stacked update in ``config.dtype`` and (``loop``) of the fp32 per-agent loop."""
     stacked = AgentSetLearner(config, n_agents, n_agents, torch.Generator().manual_seed(0), torch.device("cpu"))
-    loop = PerAgentLoop(stacked)
     batch = synthetic_batch(n_agents, n_agents, batch_size)
     stacked_gflop = count_gflop(lambda: stacked.update(batch))
-    loop_gflop = count_gflop(lambda: loop.update(batch))
     stacked_rate = best_rate(lambda: stacked.update(batch), seconds, repeats)
-    loop_rate = best_rate(lambda: loop.update(batch), seconds, repeats)
-    return Row(n_agents, batch_size, stacked_rate, loop_rate, stacked_gflop, loop_gflop)
+    loop_gflop = loop_rate = float("nan")
+    if loop:
+        reference = PerAgentLoop(stacked)
+        loop_gflop = count_gflop(lambda: reference.update(batch))
+        loop_rate = best_rate(lambda: reference.update(batch), seconds, repeats)
+    return Row(n_agents, batch_size, stacked.dtype, stacked_rate, loop_rate, stacked_gflop, loop_gflop)
 
 
 def format_table(rows: list[Row], peak_fp32: float, peak_bf16: float) -> str:
-    lines = [f"{'N':>3} {'batch':>5} {'stacked upd/s':>13} {'loop upd/s':>10} {'ratio':>6} {'GFLOP/upd':>9} "
-             f"{'loop GFLOP':>10} {'GFLOP/s':>7} {'% fp32 peak':>11} {'% bf16 peak':>11}"]  # fmt: skip
+    lines = [f"{'N':>3} {'batch':>5} {'dtype':>8} {'stacked upd/s':>13} {'loop upd/s':>10} {'ratio':>6} "
+             f"{'GFLOP/upd':>9} {'loop GFLOP':>10} {'GFLOP/s':>7} {'% fp32 peak':>11} {'% bf16 peak':>11}"]  # fmt: skip
     for r in rows:
         lines.append(
-            f"{r.n_agents:>3} {r.batch_size:>5} {r.stacked_updates_per_s:>13.3f} {r.loop_updates_per_s:>10.3f} "
+            f"{r.n_agents:>3} {r.batch_size:>5} {r.dtype:>8} {r.stacked_updates_per_s:>13.3f} "
+            f"{r.loop_updates_per_s:>10.3f} "
             f"{r.ratio:>5.2f}x {r.stacked_gflop:>9.2f} {r.loop_gflop:>10.2f} {r.gflops:>7.1f} "
             f"{100 * r.gflops / peak_fp32:>10.0f}% {100 * r.gflops / peak_bf16:>10.0f}%"
         )
     return "\n".join(lines)
 
 
+def bf16_summary(rows: list[Row]) -> str | None:
+    """The bf16/fp32 update-rate ratio at each N measured in both."""
+    by = {(r.n_agents, r.dtype): r for r in rows}
+    both = sorted(n for n in {r.n_agents for r in rows} if (n, "bfloat16") in by and (n, "float32") in by)
+    ratios = [f"N={n}: {by[n, 'bfloat16'].stacked_updates_per_s / by[n, 'float32'].stacked_updates_per_s:.2f}x"
+              for n in both]  # fmt: skip
+    if not ratios:
+        return None
+    native = "native" if native_bf16(torch.device("cpu")) else "NOT native (emulated)"
+    return f"bf16 / fp32 stacked updates/s (bf16 is {native} on this CPU): " + ", ".join(ratios)
+
+
 def target_summary(rows: list[Row], peak_fp32: float) -> str | None:
-    hits = [r for r in rows if r.n_agents == TARGET_AGENTS]
+    hits = [r for r in rows if r.n_agents == TARGET_AGENTS and r.dtype == "float32"]
     if not hits:
         return None
     r = hits[0]
@@ -189,13 +206,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variant", default="ra_maddpg", help="maddpg | r_maddpg | a_maddpg | ra_maddpg")
     parser.add_argument("--seconds", type=float, default=2.0, help="minimum timed seconds per repeat")
     parser.add_argument("--repeats", type=int, default=2, help="timed repeats; the best is reported")
+    parser.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16"],
+                        help="autocast dtypes of the stacked update (the per-agent loop runs in fp32)")  # fmt: skip
+    parser.add_argument("--no-loop", action="store_true", help="skip the per-agent-loop reference")
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny sizes, seconds")
     args = parser.parse_args(argv)
     if args.quick:
         args.agents, args.batch, args.hidden, args.seconds, args.repeats = [2, 3], 32, 16, 0.05, 1
     if min(args.agents) < 1 or args.batch < 1:
         parser.error("--agents and --batch values must be >= 1")
-    config = LearnerConfig(variant=args.variant, hidden=args.hidden, batch_size=args.batch)
+    configs = [LearnerConfig(variant=args.variant, hidden=args.hidden, batch_size=args.batch, dtype=d)
+               for d in args.dtypes]  # fmt: skip
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the targets are per thread
     try:
@@ -204,16 +225,18 @@ def main(argv: list[str] | None = None) -> int:
         peak_bf16 = matmul_peak(peak_size // 2, torch.bfloat16, repeats=1 if args.quick else 2)
         rows = []
         for n in args.agents:
-            rows.append(measure(n, args.batch, config, args.seconds, args.repeats))
-            print(f"  measured N={n}", flush=True)
+            for k, config in enumerate(configs):
+                loop = k == 0 and not args.no_loop
+                rows.append(measure(n, args.batch, config, args.seconds, args.repeats, loop=loop))
+                print(f"  measured N={n} {config.dtype}", flush=True)
     finally:
         torch.set_num_threads(threads)
-    machine = f"{os.cpu_count()} CPUs, {platform.processor() or platform.machine()}"
-    print(f"edpc_ray bench learner: torch {torch.__version__}, one thread ({machine}); {args.variant}, hidden "
-          f"{args.hidden}, fp32; best of {args.repeats} x >= {args.seconds} s; matmul peak "
+    print(machine_header("learner", threads=1))
+    print(f"{args.variant}, hidden {args.hidden}, stacked update in {'/'.join(args.dtypes)} autocast, per-agent "
+          f"loop in fp32; best of {args.repeats} x >= {args.seconds} s; matmul peak "
           f"fp32 {peak_fp32:.1f} GFLOP/s, bf16 {peak_bf16:.1f} GFLOP/s")  # fmt: skip
     print(format_table(rows, peak_fp32, peak_bf16))
-    summary = target_summary(rows, peak_fp32)
-    if summary:
-        print(summary)
+    for summary in (target_summary(rows, peak_fp32), bf16_summary(rows)):
+        if summary:
+            print(summary)
     return 0

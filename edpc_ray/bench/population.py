@@ -36,6 +36,9 @@ def main(argv: list[str]) -> int:
     ])  # fmt: skip
     import tempfile
 
+    from edpc_ray.bench import machine_header
+
+    print(machine_header("population", threads=1) + f" per individual actor; Ray cluster of {args.cpus} CPUs")
     ray.init(address="local", num_cpus=args.cpus, include_dashboard=False, log_to_driver=False)
     try:
         with tempfile.TemporaryDirectory() as tmp:

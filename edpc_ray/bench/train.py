@@ -8,13 +8,12 @@ settings as given (default: the run config's learner defaults, warm-up shortened
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 from typing import NamedTuple
 
 import torch
 
+from edpc_ray.bench import machine_header
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import GameConfig
 from edpc_ray.individual import Individual
@@ -88,8 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         rows = [measure(n, args.rounds, learner, individual) for n in args.agents]
     finally:
         torch.set_num_threads(threads)
-    machine = f"{os.cpu_count()} CPUs, {platform.processor() or platform.machine()}"
-    print(f"edpc_ray bench train: torch {torch.__version__}, one thread ({machine}); {args.variant}, hidden "
+    print(machine_header("train", threads=1))
+    print(f"{args.variant}, hidden "
           f"{args.hidden}, batch {args.batch}, update every {args.update_every} transitions, {args.n_envs} games, "
           f"noise sigma 1")  # fmt: skip
     print(format_table(rows))

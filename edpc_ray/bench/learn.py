@@ -1,0 +1,156 @@
+"""``python -m edpc_ray.bench learn``: learning curves from scratch against the random and scripted policies.
+
+One ``Individual`` alone (B games + replay + learner, one thread) trains from scratch at each N and sigma; after
+every chunk of episodes its policy is validated on the same fixed noise-free games (true reward), and the random
+and scripted policies are scored on those games in the same run. A score is read as the fraction of the way from
+random to scripted: 0 = random, 1 = scripted. Reported per cell: updates and training seconds (validation
+excluded) to first reach 50 % and 80 %, the best fraction and where, and the final fraction (mean of the last
+``FINAL_CHECKS`` validations) after the budget of updates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from typing import NamedTuple
+
+import torch
+
+from edpc_ray.bench import machine_header
+from edpc_ray.config import IndividualConfig, LearnerConfig
+from edpc_ray.envs.food_collection import GameConfig
+from edpc_ray.individual import Individual
+
+DEFAULT_AGENTS, DEFAULT_SIGMAS = (3, 6), (0.0, 3.0)
+DEFAULT_UPDATES = {3: 8000, 6: 6000}  # per N; >= 2x the updates to the best measured with the defaults
+THRESHOLDS = (0.5, 0.8)
+FINAL_CHECKS = 3  # the final fraction is the mean of the last this many validations
+VALIDATION_SEED = 12345  # the fixed noise-free games every validation plays
+TARGETS = {3: 0.8, 6: 0.7}  # issue 9: best fraction, with final >= 95 % of best
+
+
+class Check(NamedTuple):
+    updates: int
+    train_s: float  # training seconds so far (validation excluded)
+    score: float  # mean per-agent true episode reward
+    fraction: float  # (score - random) / (scripted - random)
+
+
+class Cell(NamedTuple):
+    n_agents: int
+    sigma: float
+    random: float
+    scripted: float
+    checks: tuple[Check, ...]
+
+    def first(self, fraction: float) -> Check | None:
+        return next((c for c in self.checks if c.fraction >= fraction), None)
+
+    @property
+    def best(self) -> Check:
+        return max(self.checks, key=lambda c: c.fraction)
+
+    @property
+    def final(self) -> float:
+        tail = self.checks[-FINAL_CHECKS:]
+        return sum(c.fraction for c in tail) / len(tail)
+
+
+def learning_curve(
+    n_agents: int, sigma: float, learner: LearnerConfig, updates: int, *, n_envs: int = 32,
+    chunk_episodes: int = 640, validation_episodes: int = 256, seed: int = 0, log: bool = True,
+) -> Cell:  # fmt: skip
+    """Train one individual from scratch for ``updates`` updates, validating after every chunk."""
+    ind = Individual(GameConfig(n_agents=n_agents, noise_rate=sigma), learner, IndividualConfig(n_envs=n_envs),
+                     seed=seed)  # fmt: skip
+
+    def score(policy: str) -> float:
+        return float(ind.validate(validation_episodes, rewards="true", policy=policy, seed=VALIDATION_SEED).mean())
+
+    random, scripted = score("random"), score("scripted")
+    checks: list[Check] = []
+    train_s = 0.0
+    while ind.updates < updates:
+        start = time.perf_counter()
+        ind.train(chunk_episodes)
+        train_s += time.perf_counter() - start
+        s = score("learned")
+        checks.append(Check(ind.updates, train_s, s, (s - random) / (scripted - random)))
+        if log:
+            print(f"    N={n_agents} sigma={sigma:g}: {ind.updates:>6} updates {train_s:>7.1f} s  score {s:>6.1f}  "
+                  f"fraction {checks[-1].fraction:>5.2f}", flush=True)  # fmt: skip
+    return Cell(n_agents, sigma, random, scripted, tuple(checks))
+
+
+def _reach(check: Check | None) -> str:
+    return f"{check.updates:>6} {check.train_s:>7.0f}" if check else f"{'-':>6} {'-':>7}"
+
+
+def format_table(cells: list[Cell]) -> str:
+    lines = [f"{'N':>3} {'sigma':>5} {'random':>6} {'script':>6} {'upd@50%':>7} {'s@50%':>6} {'upd@80%':>7} "
+             f"{'s@80%':>6} {'best':>5} {'at upd':>6} {'final':>5} {'fin/best':>8} {'updates':>7} "
+             f"{'target':>6}"]  # fmt: skip
+    for c in cells:
+        best = c.best
+        target = TARGETS.get(c.n_agents)
+        met = "-" if target is None else ("met" if best.fraction >= target and c.final >= 0.95 * best.fraction
+                                          else "MISSED")  # fmt: skip
+        lines.append(
+            f"{c.n_agents:>3} {c.sigma:>5g} {c.random:>6.1f} {c.scripted:>6.1f} {_reach(c.first(0.5))} "
+            f"{_reach(c.first(0.8))} {best.fraction:>5.2f} {best.updates:>6} {c.final:>5.2f} "
+            f"{c.final / best.fraction if best.fraction > 0 else float('nan'):>8.2f} {c.checks[-1].updates:>7} "
+            f"{met:>6}"
+        )
+    return "\n".join(lines)
+
+
+def parse_overrides(items: list[str]) -> dict[str, object]:
+    """``name=value`` pairs for LearnerConfig fields, each value cast to the field's default's type."""
+    defaults = LearnerConfig()
+    names = {f.name for f in dataclasses.fields(LearnerConfig)}
+    out: dict[str, object] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in names:
+            raise ValueError(f"--set wants learner field=value with a field of {sorted(names)}, got {item!r}")
+        kind = type(getattr(defaults, name))
+        out[name] = (text.lower() in ("1", "true", "yes")) if kind is bool else kind(text)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m edpc_ray.bench learn", description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=int, nargs="+", default=list(DEFAULT_AGENTS), help="values of N")
+    parser.add_argument("--sigmas", type=float, nargs="+", default=list(DEFAULT_SIGMAS), help="reward noise")
+    parser.add_argument("--updates", type=int, default=0, help="update budget per cell (0: per-N default)")
+    parser.add_argument("--chunk", type=int, default=640, help="training episodes between validations")
+    parser.add_argument("--validation", type=int, default=256, help="episodes per validation")
+    parser.add_argument("--envs", type=int, default=32, help="parallel games")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="learner overrides")
+    parser.add_argument("--quick", action="store_true", help="smoke run: N = 2, tiny networks, seconds")
+    args = parser.parse_args(argv)
+    overrides = parse_overrides(args.set)
+    if args.quick:
+        args.agents, args.sigmas, args.chunk, args.validation, args.envs = [2], [0.0], 32, 16, 8
+        args.updates = args.updates or 20
+        overrides = {"hidden": 8, "batch_size": 32, "warmup_transitions": 64, "update_every": 20, **overrides}
+    learner = LearnerConfig(**overrides)  # type: ignore[arg-type]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the figures are per thread
+    try:
+        print(machine_header("learn"), flush=True)
+        print(f"learner: {learner}", flush=True)
+        print(f"{args.envs} games, validation on {args.validation} fixed noise-free games every {args.chunk} "
+              f"episodes, seed {args.seed}", flush=True)  # fmt: skip
+        cells = []
+        for n in args.agents:
+            for sigma in args.sigmas:
+                budget = args.updates or DEFAULT_UPDATES.get(n, 6000)
+                cells.append(learning_curve(n, sigma, learner, budget, n_envs=args.envs, chunk_episodes=args.chunk,
+                                            validation_episodes=args.validation, seed=args.seed))  # fmt: skip
+    finally:
+        torch.set_num_threads(threads)
+    print(format_table(cells))
+    return 0
