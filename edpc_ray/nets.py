@@ -97,7 +97,13 @@ def attend(q: Tensor, entities: Tensor, heads: int) -> Tensor:
         entities: [S, E, F] seen by every owner, or [O, S, E, F] each owner its own.
     Returns:
         [O, S, heads * F]: per head, sum_e softmax_e(q_h . x_e / sqrt F) x_e (zeros when E = 0).
+
+    Runs in fp32 even under a bf16 autocast: its matmuls are batches of [E x F] @ [F x O*heads] with F = 3-5,
+    too small for bf16 units, and a bf16 softmax over them costs conversions (measured slower, N = 12).
     """
+    if torch.is_autocast_enabled(q.device.type) and q.dtype != torch.float32:
+        with torch.autocast(q.device.type, enabled=False):
+            return attend(q.float(), entities.float(), heads)
     owners, samples = q.shape[:2]
     n_entities, features = entities.shape[-2:]
     if n_entities == 0:
