@@ -55,7 +55,7 @@ class LearnerConfig:
     nature_lambda: float = 1.0  # lambda of the nature loss MSE(r^, r~) + lambda * mean(r^)
     nature_reward: str = "online"  # which Nat gives the critic target's reward (eq. 11): online | target (Nat')
     replay_capacity: int = 1_000_000  # transitions (joint steps of one game)
-    dtype: str = "float32"  # auto | float32 | bfloat16 (autocast of the update's matmuls); auto: bf16 if native
+    dtype: str = "auto"  # auto (bf16 where native: CUDA, avx512_bf16 or AMX; else fp32) | float32 | bfloat16
     food_relations: bool = False  # attention: each food also carries the nearest other agent's distance to it
     entity_embed: int = 0  # attention: width of the per-entity embedding keys/values come from (0: linear keys)
 

@@ -29,7 +29,9 @@ CriticStep = Callable[[Batch, torch.Tensor], tuple[float, float]]
 
 def _learner(**overrides: object) -> AgentSetLearner:
     torch.manual_seed(0)
-    config = LearnerConfig(**{"hidden": 16, "batch_size": SAMPLES, **overrides})
+    # fp32 unless a test asks: the exact-math checks compare against fp32 references (dtype="auto" is bf16 on
+    # CPUs with avx512_bf16/AMX)
+    config = LearnerConfig(**{"hidden": 16, "batch_size": SAMPLES, "dtype": "float32", **overrides})
     return AgentSetLearner(config, N_AGENTS, N_FOODS, torch.Generator().manual_seed(1), torch.device("cpu"))
 
 
@@ -273,6 +275,7 @@ def test_cpu_flags_and_native_bf16_detection(tmp_path) -> None:
 def test_auto_dtype_follows_this_machine() -> None:
     learner = _learner(dtype="auto")
     assert learner.dtype == ("bfloat16" if native_bf16(torch.device("cpu")) else "float32")
+    assert LearnerConfig().dtype == "auto"
 
 
 def test_bfloat16_update_is_finite_and_close_to_float32() -> None:

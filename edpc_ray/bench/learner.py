@@ -145,19 +145,28 @@ def count_gflop(step: Callable[[], None]) -> float:
 
 
 def measure(
-    n_agents: int, batch_size: int, config: LearnerConfig, seconds: float, repeats: int, loop: bool = True
-) -> Row:
-    """Updates/s of the stacked update in ``config.dtype`` and (``loop``) of the fp32 per-agent loop."""
-    stacked = AgentSetLearner(config, n_agents, n_agents, torch.Generator().manual_seed(0), torch.device("cpu"))
+    n_agents: int, batch_size: int, configs: list[LearnerConfig], seconds: float, repeats: int, loop: bool = True
+) -> list[Row]:
+    """Updates/s of the stacked update in each config's dtype and (``loop``) of the fp32 per-agent loop.
+
+    The candidates are timed interleaved (one timed stretch of each per repeat, the best kept), so that a change
+    in the load of a shared machine hits all of them alike rather than whichever happened to run then.
+    """
     batch = synthetic_batch(n_agents, n_agents, batch_size)
-    stacked_gflop = count_gflop(lambda: stacked.update(batch))
-    stacked_rate = best_rate(lambda: stacked.update(batch), seconds, repeats)
-    loop_gflop = loop_rate = float("nan")
+    learners = [AgentSetLearner(c, n_agents, n_agents, torch.Generator().manual_seed(0), torch.device("cpu"))
+                for c in configs]  # fmt: skip
+    steps: list[Callable[[], None]] = [lambda x=x: x.update(batch) for x in learners]
     if loop:
-        reference = PerAgentLoop(stacked)
-        loop_gflop = count_gflop(lambda: reference.update(batch))
-        loop_rate = best_rate(lambda: reference.update(batch), seconds, repeats)
-    return Row(n_agents, batch_size, stacked.dtype, stacked_rate, loop_rate, stacked_gflop, loop_gflop)
+        reference = PerAgentLoop(learners[0])
+        steps.append(lambda: reference.update(batch))
+    gflop = [count_gflop(step) for step in steps]
+    rates = [0.0] * len(steps)
+    for _ in range(repeats):
+        for k, step in enumerate(steps):
+            rates[k] = max(rates[k], best_rate(step, seconds, 1))
+    loop_rate, loop_gflop = (rates[-1], gflop[-1]) if loop else (float("nan"), float("nan"))
+    return [Row(n_agents, batch_size, x.dtype, rates[k], loop_rate, gflop[k], loop_gflop)
+            for k, x in enumerate(learners)]  # fmt: skip
 
 
 def format_table(rows: list[Row], peak_fp32: float, peak_bf16: float) -> str:
@@ -205,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hidden", type=int, default=64)
     parser.add_argument("--variant", default="ra_maddpg", help="maddpg | r_maddpg | a_maddpg | ra_maddpg")
     parser.add_argument("--seconds", type=float, default=2.0, help="minimum timed seconds per repeat")
-    parser.add_argument("--repeats", type=int, default=2, help="timed repeats; the best is reported")
+    parser.add_argument("--repeats", type=int, default=3, help="timed repeats (interleaved); the best is reported")
     parser.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16"],
                         help="autocast dtypes of the stacked update (the per-agent loop runs in fp32)")  # fmt: skip
     parser.add_argument("--no-loop", action="store_true", help="skip the per-agent-loop reference")
@@ -225,10 +234,8 @@ def main(argv: list[str] | None = None) -> int:
         peak_bf16 = matmul_peak(peak_size // 2, torch.bfloat16, repeats=1 if args.quick else 2)
         rows = []
         for n in args.agents:
-            for k, config in enumerate(configs):
-                loop = k == 0 and not args.no_loop
-                rows.append(measure(n, args.batch, config, args.seconds, args.repeats, loop=loop))
-                print(f"  measured N={n} {config.dtype}", flush=True)
+            rows += measure(n, args.batch, configs, args.seconds, args.repeats, loop=not args.no_loop)
+            print(f"  measured N={n}", flush=True)
     finally:
         torch.set_num_threads(threads)
     print(machine_header("learner", threads=1))
