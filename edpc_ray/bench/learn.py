@@ -23,7 +23,7 @@ from edpc_ray.envs.food_collection import GameConfig
 from edpc_ray.individual import Individual
 
 DEFAULT_AGENTS, DEFAULT_SIGMAS = (3, 6), (0.0, 3.0)
-DEFAULT_UPDATES = {3: 8000, 6: 6000}  # per N; >= 2x the updates to the best measured with the defaults
+DEFAULT_UPDATES = {3: 8000, 6: 6000}  # per N; ~2x the updates to the best seen with the test settings (N = 3)
 THRESHOLDS = (0.5, 0.8)
 FINAL_CHECKS = 3  # the final fraction is the mean of the last this many validations
 VALIDATION_SEED = 12345  # the fixed noise-free games every validation plays
