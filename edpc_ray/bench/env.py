@@ -13,15 +13,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
-import platform
 import sys
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 
-from edpc_ray.bench import best_rate
+from edpc_ray.bench import best_rate, machine_header
 from edpc_ray.envs.food_collection import EPISODE_LENGTH, N_ACTIONS, FoodCollection, GameConfig
 
 DEFAULT_AGENTS = (3, 6, 12, 24)
@@ -146,11 +144,10 @@ def main(argv: list[str] | None = None) -> int:
         rows = run(tuple(args.agents), tuple(args.batch), seconds, repeats, args.noise_rate)
     finally:
         torch.set_num_threads(threads)
-    machine = f"{os.cpu_count()} CPUs, {platform.processor() or platform.machine()}"
     found = simple_spread()
     reference = f"mpe2 {found[0]} (continuous)" if found else "mpe2 simple_spread: NOT AVAILABLE"
-    print(f"edpc_ray bench env: torch {torch.__version__}, one thread ({machine}); core: noise sigma="
-          f"{args.noise_rate}, check=False, inference_mode; reference: {reference}; "
+    print(machine_header("env", threads=1))
+    print(f"core: noise sigma={args.noise_rate}, check=False, inference_mode; reference: {reference}; "
           f"best of {repeats} x >= {seconds} s")  # fmt: skip
     print(format_table(rows))
     summary = target_summary(rows)
