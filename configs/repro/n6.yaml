@@ -6,9 +6,10 @@
 # Differs from the paper:
 # - stages 3 -> 6 instead of 3 -> 6 -> 12: the paper reads its N = 6 row off a 6-agent system; we train that
 #   system as its own run (the issue: "N = 6 rows come from 3 -> 6 runs").
-# - stage_episodes: PLACEHOLDER [6400, 6400], not the paper's [1e5, 5e4] per individual. To be sized by the
-#   lead from measured stage cost so that one sigma (4 algorithms x 3 seeds) takes <= 90 min on 2 cores.
-#   6,400 episodes = 1,600 updates at 32 games per round (the learning test's takeoff at N = 3: 1,100-1,740).
+# - stage_episodes: [12800, 3200] per individual, not the paper's [1e5, 5e4]: ~3,200 updates at N = 3 (past the
+#   learner's takeoff at ~1,500) and ~800 at N = 6; sized from the bare `train` (configs/quickstart.yaml, the same
+#   stage 1 and half this stage 2: 5 min 13 s for K = 3 on 2 cores, 2026-12-16, Xeon with AVX-512 + AMX), so that
+#   one sigma (4 algorithms x 3 seeds) takes about an hour on 2 cores. The baselines train 16,000 episodes at N = 6.
 # - learner: the learning test's settings (tests/test_learning.py: hidden 32, batch 256, 2,048-transition
 #   warm-up, lr actor 3e-3 / nature 1e-2), which learn within this budget; the paper does not give them, and the
 #   code defaults (hidden 64, batch 1024, 25,600-transition warm-up) would spend the reduced stages warming up.
@@ -24,7 +25,7 @@ env:
   noise_rate: 3.0
 curriculum:
   stage_agents: [3, 6]
-  stage_episodes: [6400, 6400]  # PLACEHOLDER: sized later from measured speeds
+  stage_episodes: [12800, 3200]
 learner:
   hidden: 32
   batch_size: 256
