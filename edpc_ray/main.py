@@ -86,8 +86,8 @@ def check_run_id(resume: str) -> None:
         )
 
 
-def resume_point(config: RunConfig, resume: str) -> tuple[Storage, str]:
-    """The folder and MLflow run id of the run ``--resume`` names, its ``controller.json`` checked."""
+def resume_point(config: RunConfig, resume: str) -> tuple[Storage, dict[str, Any]]:
+    """The folder and the checked ``controller.json`` record of the run ``--resume`` names."""
     check_run_id(resume)
     storage = Storage(config.storage_path).child(config.name, resume)
     where = storage.uri_of("controller.json")
@@ -97,7 +97,7 @@ def resume_point(config: RunConfig, resume: str) -> tuple[Storage, str]:
     problem = _record_problem(record, len(config.curriculum.stages))
     if problem:
         raise StorageError(f"{where}: not a controller record: {problem}")
-    return storage, record["run_id"]
+    return storage, record
 
 
 def _record_problem(record: Any, n_stages: int) -> str | None:
@@ -142,8 +142,7 @@ def check_storage(
         raise ConfigError(f"--resume {resume}: no checkpoint at {storage.uri_of('controller.json')} "
                           "(set name= and storage_path= of the run)")  # fmt: skip
     try:
-        storage, _ = resume_point(config, resume)  # the record checked
-        record = storage.load_json("controller.json")
+        storage, record = resume_point(config, resume)  # read once, its fields checked
         done = len(record["finished_stages"])
         for k in range(config.evolution.population_size) if done else ():
             name = f"individual_{k}/stage_{done - 1}.pt"
