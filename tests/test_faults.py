@@ -78,16 +78,20 @@ def _steps(client: MlflowClient, run_id: str, key: str) -> list[int]:
     return [m.step for m in client.get_metric_history(run_id, key)]
 
 
+# Stage 2 is long enough that the Ctrl-C, sent after 32 of its episodes, lands well before it can finish
+STAGE2 = 320
+
+
 def test_resume_after_stopping_the_driver_mid_stage(tmp_path):
     """Ctrl-C in stage 2 marks the run KILLED; --resume re-trains stage 2 from the stage-1 checkpoint and the run's
     metric steps continue (stage 2 starts at stage 1's 64 episodes), with each (key, step) logged once."""
     sets = ["--set", f"tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", "--set", f"storage_path={tmp_path / 'runs'}",
-            "--set", "name=resumetest", "--set", "curriculum.stage_episodes=[64, 64]"]  # fmt: skip
+            "--set", "name=resumetest", "--set", f"curriculum.stage_episodes=[64, {STAGE2}]"]  # fmt: skip
     first = _cli(["train", "--config", str(SMOKE), *sets], tmp_path)
     out: list[str] = []
     reader = threading.Thread(target=lambda: out.extend(first.stdout), daemon=True)
     reader.start()
-    _wait_for(lambda: any("stage 2/2 N=6 ind 2: 32/64" in line for line in out), 240, "half of stage 2")
+    _wait_for(lambda: any(f"stage 2/2 N=6 ind 2: 32/{STAGE2}" in line for line in out), 240, "the start of stage 2")
     first.send_signal(signal.SIGINT)  # Ctrl-C: the driver stops, its local Ray shuts down
     assert first.wait(timeout=60) != 0
     reader.join(timeout=10)
@@ -107,11 +111,13 @@ def test_resume_after_stopping_the_driver_mid_stage(tmp_path):
     record = Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")
     assert record["finished_stages"] == [0, 1]
     assert client.get_run(run_id).info.status == "FINISHED"
-    assert _steps(client, run_id, "train/true_reward") == [16, 32, 48, 64, 80, 96, 112, 128]
-    assert _steps(client, run_id, "train/n_agents") == [16, 32, 48, 64, 80, 96, 112, 128]
+    stage2 = list(range(32, STAGE2 + 1, 32))  # progress chunks of a tenth of the stage; curves every 16 episodes
+    both = [16, 32, 48, 64] + [64 + e for e in stage2]
+    assert _steps(client, run_id, "train/true_reward") == both
+    assert _steps(client, run_id, "train/n_agents") == both
     for k in range(3):
-        assert _steps(client, run_id, f"train/N6/ind{k}/true_reward") == [16, 32, 48, 64]
-        assert _steps(client, run_id, f"train/N6/ind{k}/critic_loss") == [16, 32, 48, 64]
+        assert _steps(client, run_id, f"train/N6/ind{k}/true_reward") == list(range(16, STAGE2 + 1, 16))
+        assert _steps(client, run_id, f"train/N6/ind{k}/critic_loss") == stage2
         assert _steps(client, run_id, f"validate/N3/ind{k}/fitness") == [0]
     assert _steps(client, run_id, "validate/mean_fitness") == [1]
 
