@@ -3,9 +3,12 @@
 # alpha = 3, theta = 2, top-2 for EPC, T_o = 1e4; the baselines train at N = 12 for the sum of the stages'
 # episodes), with the paper's three stages.
 # Differs from the paper:
-# - stage_episodes: PLACEHOLDER [6400, 6400, 6400], not the paper's [1e5, 5e4, 5e4] per individual. To be
-#   sized by the lead from measured stage cost; the N = 12 stage costs several times the N = 6 stage per
-#   episode (state what the column costs in the README).
+# - stage_episodes: [12800, 3200, 3200] per individual, not the paper's [1e5, 5e4, 5e4]: n6.yaml's two stages
+#   and a third of ~800 updates at N = 12. Sized from measured cost (2026-12-16, Xeon with AVX-512 + AMX, 2
+#   cores, `python -m edpc_ray.bench learner --agents 3 6 12 --batch 256 --hidden 32 --dtypes bfloat16`: 22.2 /
+#   9.2 / 3.3 updates/s at N = 3 / 6 / 12 on one thread, machine loaded): an N = 12 update costs ~2.8x an N = 6
+#   one, so the third stage takes ~5 min for K = 3 on 2 cores and an EDPC run ~11 min; the column (4 algorithms
+#   x 3 seeds, baselines 19,200 episodes at N = 12) ~80 min on a quiet machine.
 # - learner: the learning test's settings (see n6.yaml); one update per 100 transitions.
 # Table I's N = 12 rows at sigma = 3, then Table II at sigma = 3 (its EDPC row is Table I's EDPC record; the
 # paper's Table II is at N = 12); existing records are skipped:
@@ -18,7 +21,7 @@ env:
   noise_rate: 3.0
 curriculum:
   stage_agents: [3, 6, 12]
-  stage_episodes: [6400, 6400, 6400]  # PLACEHOLDER: sized later from measured speeds
+  stage_episodes: [12800, 3200, 3200]
 learner:
   hidden: 32
   batch_size: 256
