@@ -3,11 +3,15 @@
 One individual (B games + replay + RA-MADDPG learner, one thread) trains for a few rounds after its warm-up;
 reported are env-steps/s (joint steps of one game) and updates/s over the timed rounds, with the learner's
 settings as given (default: the run config's learner defaults, warm-up shortened to one batch).
+
+``--project CONFIG`` (a path or a name in ``configs/``, e.g. ``paper``) instead measures the config's own settings at
+each of its stage sizes and projects the whole run's wall time per stage and in total (``edpc_ray.bench.project``).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from typing import NamedTuple
 
@@ -73,7 +77,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--update-every", type=int, default=100)
     parser.add_argument("--n-envs", type=int, default=32)
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny sizes, seconds")
+    parser.add_argument("--project", metavar="CONFIG", help="project CONFIG's whole run (path or configs/ name)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override (with --project)")
+    parser.add_argument("--cores", type=int, default=os.cpu_count() or 1, help="cores the run gets (--project)")
     args = parser.parse_args(argv)
+    if args.project:
+        return _project(args)
     if args.quick:
         args.agents, args.rounds, args.hidden, args.batch, args.n_envs = [2, 3], 1, 16, 32, 4
     if min(args.agents) < 1 or args.rounds < 1:
@@ -92,4 +101,18 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.hidden}, batch {args.batch}, update every {args.update_every} transitions, {args.n_envs} games, "
           f"noise sigma 1")  # fmt: skip
     print(format_table(rows))
+    return 0
+
+
+def _project(args: argparse.Namespace) -> int:
+    from edpc_ray.bench.project import run_projection
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as each individual actor runs
+    try:
+        text = run_projection(args.project, args.set, args.rounds, args.cores)
+    finally:
+        torch.set_num_threads(threads)
+    print(machine_header("train --project", threads=1))
+    print(text)
     return 0
