@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from edpc_ray.envs.food_collection import FOOD_DIM, N_ACTIONS, OTHER_DIM, SELF_DIM, EntityObs, flatten_obs
+from edpc_ray.envs.obs import FOOD_DIM, N_ACTIONS, OTHER_DIM, SELF_DIM, EntityObs, flat_obs_dim, flatten_obs
 
 FOOD_FEATURES = FOOD_DIM + 1  # relative position and distance
 FOOD_RELATION_FEATURES = FOOD_FEATURES + 2  # ... and the nearest other agent's distance to it, and the margin
@@ -354,8 +354,6 @@ def build_networks(
             AttentionCritic(owners, hidden, heads, food_relations, entity_embed),
             AttentionCritic(owners, hidden, heads, food_relations, entity_embed),
         )
-    from edpc_ray.envs.food_collection import flat_obs_dim
-
     obs_dim = flat_obs_dim(n_agents, n_foods)
     return (
         MLPPolicy(owners, obs_dim, hidden),
