@@ -1,17 +1,6 @@
-# The paper's settings (section V-B): K = 3; stages 3 -> 6 -> 12 agents with 1e5, 5e4, 5e4 episodes;
-# mu = 0.25, T_m = 25, alpha = 3, T_o = 1e4, theta = 2. Choose sigma per run: --set env.noise_rate=3
+# The paper's settings (section V-B), which are the code's defaults: EDPC, K = 3; stages 3 -> 6 -> 12 agents with
+# 1e5, 5e4, 5e4 episodes; mu = 0.25, T_m = 25, alpha = 3, T_o = 1e4, theta = 2. This file holds only what differs.
+# Choose sigma per run: --set env.noise_rate=3; another algorithm: --set algorithm=epc (or configs/epc.yaml).
 name: paper
-algorithm: edpc
-seed: 0
 env:
   noise_rate: 1.0
-  truncation: 2.0
-curriculum:
-  stage_agents: [3, 6, 12]
-  stage_episodes: [100000, 50000, 50000]
-evolution:
-  top_n: 2
-  mutation_prob: 0.25
-  validation_episodes: 25
-  selection_alpha: 3.0
-  test_episodes: 10000

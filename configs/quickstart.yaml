@@ -4,21 +4,16 @@
 # sets start at N = 6 where their parents left off (population invariance) and train ~400 updates more.
 # Measured: see README, "Two commands".
 name: quickstart
-algorithm: edpc
 env:
   noise_rate: 3.0
 curriculum:
   stage_agents: [3, 6]
   stage_episodes: [12800, 1600]
-individual:
-  n_envs: 32
 learner:
   hidden: 32
   batch_size: 256
   warmup_transitions: 2048
   lr_actor: 3.0e-3
-  lr_critic: 1.0e-2
   lr_nature: 1.0e-2
 evolution:
-  validation_episodes: 25
   test_episodes: 500

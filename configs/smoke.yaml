@@ -1,7 +1,5 @@
-# A tiny two-stage run (3 -> 6 agents, seconds per stage) for tests and for trying the pipeline.
+# A tiny two-stage EDPC run (3 -> 6 agents, seconds per stage) for tests and for trying the pipeline.
 name: smoke
-algorithm: edpc
-seed: 0
 progress_every_s: 0
 env:
   noise_rate: 3.0
@@ -14,7 +12,6 @@ learner:
   hidden: 16
   batch_size: 64
   warmup_transitions: 256
-  update_every: 100
   replay_capacity: 20000
 evolution:
   validation_episodes: 8

@@ -397,7 +397,8 @@ def _config_of_run(args: argparse.Namespace) -> RunConfig:
     from edpc_ray.config import config_from_dict, parse_overrides
 
     sets = parse_overrides(args.set)
-    name, root = sets.get("name", RunConfig.name), sets.get("storage_path", RunConfig.storage_path)
+    defaults = RunConfig()
+    name, root = sets.get("name", defaults.name), sets.get("storage_path", defaults.storage_path)
     if not isinstance(name, str) or name.strip(".") == "" or not isinstance(root, str):
         raise ConfigError(f"--resume {args.resume}: name= and storage_path= must be strings, got {name!r}, {root!r}")
     storage = Storage(root).child(name, args.resume)
@@ -418,8 +419,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """The grid's trials and their results; exit status 1 when a trial failed (every trial is still listed)."""
     from edpc_ray.sweep import check_resumable, parse_grid, resolved_base, run_sweep, sweep_points
 
-    config = load_config(args.config, args.set)
-    grid = parse_grid(args.grid)
+    grid = parse_grid(args.grid)  # over algorithm, the base's explicit settings win over each preset (sweep.py)
+    config = load_config(args.config, args.set, check_preset="algorithm" not in grid and not args.resume)
     if not grid and not args.resume:
         raise ConfigError("sweep needs at least one --grid KEY=V1,V2 (or --resume SWEEP_ID)")
     if args.seeds < 1:

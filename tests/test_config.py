@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
 import pytest
 
-from edpc_ray.config import ALGORITHMS, ConfigError, load_config, without_preset
+from edpc_ray.config import (
+    ALGORITHMS,
+    ConfigError,
+    LearnerConfig,
+    RunConfig,
+    config_from_dict,
+    load_config,
+    without_preset,
+)
+from edpc_ray.results import check_record_matches
 
-CONFIGS = sorted((Path(__file__).resolve().parent.parent / "configs").glob("*.yaml"))
+ROOT = Path(__file__).resolve().parent.parent
+CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
@@ -41,7 +52,14 @@ def test_paper_settings():
         (["algorithm=foo"], "algorithm must be one of"),
         (["curriculum.stage_agents=[3, 5]", "curriculum.stage_episodes=[1, 1]"], "must double each stage"),
         (["curriculum.stage_episodes=[1, 1]"], "curriculum.stage_episodes must have one entry per stage"),
-        (["algorithm=maddpg", "curriculum.enabled=true"], "MLP networks that exist only for a fixed N"),
+        (["algorithm=maddpg", "curriculum.enabled=true"], "curriculum.enabled=true contradicts algorithm=maddpg"),
+        (["learner.lr_actor=1e400"], "learner.lr_actor must be a finite number"),
+        (["learner.hidden=true"], "learner.hidden must be an integer"),
+        (["learner.gamma=2"], "learner.gamma must be <= 1"),
+        (["name=[a]"], "name must be a string"),
+        (["curriculum.stage_agents=3"], "curriculum.stage_agents must be a list"),
+        (["curriculum.stage_agents=[3, x]"], "curriculum.stage_agents[1] must be an integer"),
+        (["learner=3"], "learner must be a section (mapping)"),
         (["evolution.top_n=4", "algorithm=epc"], "evolution.top_n (4) must be <= evolution.population_size"),
         (["individual.device=tpu"], "individual.device must be"),
         (["evolution.pairing=random"], "evolution.pairing must be one of with_replacement, distinct"),
@@ -55,17 +73,74 @@ def test_bad_values_name_the_field(overrides, message):
     assert message in str(err.value)
 
 
-def test_scientific_notation_is_a_number_and_presets_fill_only_what_is_unset():
+def test_a_quoted_number_is_refused_and_an_int_is_a_float(tmp_path):
+    path = tmp_path / "quoted.yaml"
+    path.write_text('learner:\n  lr_actor: "3e-4"\n')
+    with pytest.raises(ConfigError, match=r"learner\.lr_actor must be a finite number, got '3e-4'"):
+        load_config(path)
+    path.write_text("learner:\n  lr_actor: 1\n")
+    lr = load_config(path).learner.lr_actor
+    assert lr == 1.0 and type(lr) is float
+
+
+def test_sections_built_directly_raise_config_errors_and_are_frozen():
+    with pytest.raises(ConfigError, match="learner.variant must be one of maddpg, r_maddpg, a_maddpg, ra_maddpg"):
+        LearnerConfig(variant="foo")
+    with pytest.raises(ConfigError, match="unknown key learner.lrr in learner; allowed: batch_size, "):
+        LearnerConfig(lrr=1)
+    with pytest.raises(ValueError, match="frozen"):
+        load_config(None).learner.hidden = 8  # type: ignore[misc]
+
+
+def test_scientific_notation_is_a_number_and_presets_apply():
     c = load_config(None, ["learner.lr_actor=3e-4", "curriculum.stage_episodes=[1e5, 5e4, 5e4]"])
     assert c.learner.lr_actor == 3e-4 and c.curriculum.stage_episodes == (100_000, 50_000, 50_000)
     epc = load_config(None, ["algorithm=epc"])
     assert (epc.learner.variant, epc.evolution.parent_selection, epc.evolution.mutation) == ("a_maddpg", "top_n", False)
-    mixed = load_config(None, ["algorithm=epc", "evolution.mutation=true"])  # explicit beats the preset
-    assert mixed.evolution.mutation is True
+    agree = load_config(None, ["algorithm=epc", "evolution.mutation=false", "learner.variant=a_maddpg"])
+    assert agree == epc  # restating the preset is fine
     maddpg = load_config(None, ["algorithm=maddpg"])
     assert maddpg.curriculum.stages == ((12, 200_000),)  # the target N for the sum of the stages' episodes
     tree = without_preset(epc.to_dict())
     assert "variant" not in tree["learner"] and "algorithm" not in tree
+
+
+def test_a_setting_that_contradicts_the_preset_names_both(tmp_path):
+    with pytest.raises(ConfigError) as err:
+        load_config(None, ["algorithm=epc", "evolution.mutation=true"])
+    assert str(err.value) == (
+        "evolution.mutation=true contradicts algorithm=epc, whose preset sets evolution.mutation=false: drop the "
+        "setting or choose another algorithm (algorithms with evolution.mutation=true: edpc, ra_epc_mutation)"
+    )
+    path = tmp_path / "mlp.yaml"
+    path.write_text("algorithm: maddpg\nlearner:\n  variant: ra_maddpg\n")
+    with pytest.raises(ConfigError, match=r"learner\.variant=ra_maddpg contradicts algorithm=maddpg, whose preset "
+                                          r"sets learner\.variant=maddpg"):  # fmt: skip
+        load_config(path)
+    with pytest.raises(ConfigError, match="evolution.mutation must be true or false"):  # the value's own error first
+        load_config(None, ["algorithm=epc", "evolution.mutation=3"])
+    mixed = load_config(path, check_preset=False)  # a sweep's base: the explicit setting wins
+    assert (mixed.algorithm, mixed.learner.variant) == ("maddpg", "ra_maddpg")
+
+
+def test_a_stored_config_is_rebuilt_as_it_was_and_checks_across_sections():
+    mixed = load_config(None, ["algorithm=epc", "evolution.mutation=true"], check_preset=False)
+    assert config_from_dict(mixed.to_dict()) == mixed  # an actor's or a resumed run's copy
+    with pytest.raises(ConfigError, match="MLP networks that exist only for a fixed N"):
+        config_from_dict({"algorithm": "maddpg", "curriculum": {"enabled": True}})
+    assert RunConfig.model_validate(mixed.to_dict()).to_dict() == mixed.to_dict()
+
+
+def test_repro_record_config_still_matches():
+    """The N = 6 reproduction's records compare equal to the config that made them (skip-if-recorded)."""
+    record = ROOT / "results" / "repro" / "edpc-sigma3-N6-seed0.json"
+    c = load_config(ROOT / "configs" / "repro" / "n6.yaml", ["algorithm=edpc", "env.noise_rate=3"])
+    assert check_record_matches(c, record)["config"]["algorithm"] == "edpc"
+    stored = json.loads(record.read_text())["config"]
+    paths = ("tracking_uri", "storage_path", "results_dir")
+    ours = {k: v for k, v in json.loads(json.dumps(c.to_dict())).items() if k not in paths}
+    ours["individual"]["num_cpus"] = stored["individual"]["num_cpus"]  # set by the sweep per trial (its CPU share)
+    assert ours == {k: v for k, v in stored.items() if k not in paths}
 
 
 def test_flat_params_are_dotted_and_complete():
@@ -158,13 +233,15 @@ def test_recursive_and_exploding_aliases_are_refused(tmp_path):
 
 
 def test_baselines_train_one_system_per_seed_unless_asked():
-    """The paper trains one MADDPG / R-MADDPG per seed: their presets set K = 1; an explicit K wins."""
-    root = Path(__file__).resolve().parents[1] / "configs"
+    """The paper trains one MADDPG / R-MADDPG per seed: their presets set K = 1."""
+    root = ROOT / "configs"
     for algorithm in ("maddpg", "r_maddpg"):
         assert load_config(None, [f"algorithm={algorithm}"]).evolution.population_size == 1
         assert load_config(root / "paper.yaml", [f"algorithm={algorithm}"]).evolution.population_size == 1
-        asked = load_config(None, [f"algorithm={algorithm}", "evolution.population_size=3"])
-        assert asked.evolution.population_size == 3
+        with pytest.raises(ConfigError, match=f"evolution.population_size=3 contradicts algorithm={algorithm}"):
+            load_config(None, [f"algorithm={algorithm}", "evolution.population_size=3"])
+        asked = load_config(None, [f"algorithm={algorithm}", "evolution.population_size=3"], check_preset=False)
+        assert asked.evolution.population_size == 3  # a sweep's explicit K wins (tests/test_bad_input.py)
     assert load_config(root / "maddpg.yaml").evolution.population_size == 1
     for algorithm in ("edpc", "epc", "ra_epc", "ra_epc_mutation"):
         assert load_config(root / "paper.yaml", [f"algorithm={algorithm}"]).evolution.population_size == 3

@@ -11,7 +11,6 @@ excluded) to first reach 50 % and 80 %, the best fraction and where, and the fin
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from typing import NamedTuple
 
@@ -108,7 +107,7 @@ def format_table(cells: list[Cell]) -> str:
 def parse_overrides(items: list[str]) -> dict[str, object]:
     """``name=value`` pairs for LearnerConfig fields, each value cast to the field's default's type."""
     defaults = LearnerConfig()
-    names = {f.name for f in dataclasses.fields(LearnerConfig)}
+    names = set(LearnerConfig.model_fields)
     out: dict[str, object] = {}
     for item in items:
         name, sep, text = item.partition("=")

@@ -1,0 +1,384 @@
+"""The schema: pydantic models with defaults, field docs and cross-field checks; the algorithm presets.
+
+Every model is strict (no string -> number, no 1 -> true), forbids unknown keys and is frozen. Two exceptions to
+strictness, both lossless: an integral float is an integer (``stage_episodes: [1e5, 5e4]``) and a list is a
+tuple (YAML has no tuples). ``ValidationError`` never leaves this package: ``config_error`` turns it into a
+``ConfigError`` that names each field's dotted path and what it allows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import re
+import typing
+from typing import Annotated, Any, ClassVar, Literal
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    GetCoreSchemaHandler,
+    ValidationError,
+    ValidationInfo,
+    create_model,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import core_schema
+
+from edpc_ray.envs.food_collection import GameConfig
+
+
+class ConfigError(ValueError):
+    """A config value is invalid; the message names the dotted path and what is allowed."""
+
+
+def _whole_number(value: Any) -> Any:
+    """1e5 (a float in YAML) -> 100000; anything else is left to the strict int check."""
+    return int(value) if isinstance(value, float) and value.is_integer() else value
+
+
+def _as_tuple(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list) else value
+
+
+Int = Annotated[int, BeforeValidator(_whole_number)]
+Ints = Annotated[tuple[Int, ...], BeforeValidator(_as_tuple)]
+STRICT = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+Variant = Literal["maddpg", "r_maddpg", "a_maddpg", "ra_maddpg"]
+Dtype = Literal["auto", "float32", "bfloat16"]
+NatureReward = Literal["online", "target"]
+ParentSelection = Literal["proportionate", "top_n"]
+SelectionForm = Literal["monotone", "paper"]
+Pairing = Literal["with_replacement", "distinct"]
+ValidationRewards = Literal["noisy", "true"]
+VARIANTS: tuple[str, ...] = typing.get_args(Variant)
+DTYPES: tuple[str, ...] = typing.get_args(Dtype)[1:]
+NATURE_REWARDS: tuple[str, ...] = typing.get_args(NatureReward)
+PARENT_SELECTIONS: tuple[str, ...] = typing.get_args(ParentSelection)
+SELECTION_FORMS: tuple[str, ...] = typing.get_args(SelectionForm)
+PAIRINGS: tuple[str, ...] = typing.get_args(Pairing)
+VALIDATION_REWARDS: tuple[str, ...] = typing.get_args(ValidationRewards)
+
+
+class _Section(BaseModel):
+    """A strict, frozen section; building one directly raises ConfigError too (never ValidationError)."""
+
+    model_config = STRICT
+    SECTION: ClassVar[str] = ""  # its dotted path in RunConfig
+
+    def __init__(self, **data: Any) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as err:
+            raise config_error(err, self.SECTION) from None
+
+    __init__.__pydantic_base_init__ = True  # type: ignore[attr-defined]  # validation of a tree need not call it
+
+
+class LearnerConfig(_Section):
+    """RA-MADDPG and its variants (paper section III; defaults from the public MADDPG/EPC/R-MADDPG code)."""
+
+    SECTION: ClassVar[str] = "learner"
+    variant: Variant = Field("ra_maddpg", description="maddpg | r_maddpg (MLP nets) | a_maddpg (EPC) | ra_maddpg (attention)")  # fmt: skip
+    hidden: Int = Field(64, gt=0, description="width of every hidden layer and embedding")
+    lr_actor: float = Field(1e-3, gt=0)
+    lr_critic: float = Field(1e-2, gt=0)
+    lr_nature: float = Field(1e-3, gt=0)
+    gamma: float = Field(0.95, ge=0, le=1)
+    tau: float = Field(0.01, ge=0, le=1, description="Polyak rate of the target networks")
+    batch_size: Int = Field(1024, gt=0)
+    update_every: Int = Field(100, gt=0, description="one update of all agents per this many collected transitions (joint steps)")  # fmt: skip
+    warmup_transitions: Int = Field(25_600, ge=0, description="transitions in the replay before the first update")
+    grad_clip: float = Field(0.5, gt=0, description="per-agent gradient-norm clip")
+    logit_penalty: float = Field(1e-3, ge=0, description="actor regulariser on the policy's logits")
+    nature_lambda: float = Field(1.0, ge=0, description="lambda of the nature loss MSE(r^, r~) + lambda * mean(r^)")
+    nature_reward: NatureReward = Field("online", description="which Nat gives the critic target's reward (eq. 11): online | target (Nat')")  # fmt: skip
+    replay_capacity: Int = Field(1_000_000, gt=0, description="transitions (joint steps of one game)")
+    dtype: Dtype = Field("auto", description="auto (bf16 where native: CUDA, avx512_bf16 or AMX; else fp32) | float32 | bfloat16")  # fmt: skip
+    food_relations: bool = Field(False, description="attention: each food also carries the nearest other agent's distance to it")  # fmt: skip
+    entity_embed: Int = Field(0, ge=0, description="attention: width of the per-entity embedding keys/values come from (0: linear keys)")  # fmt: skip
+
+    @property
+    def attention(self) -> bool:
+        return self.variant in ("a_maddpg", "ra_maddpg")
+
+    @property
+    def nature(self) -> bool:
+        return self.variant in ("r_maddpg", "ra_maddpg")
+
+
+class IndividualConfig(_Section):
+    """How one individual (an agent set and its games) runs."""
+
+    SECTION: ClassVar[str] = "individual"
+    n_envs: Int = Field(32, gt=0, description="B parallel games")
+    device: str = Field("cpu", description="cpu | cuda | cuda:N")
+    torch_threads: Int = Field(1, gt=0, description="torch.set_num_threads in each individual actor")
+    num_cpus: float = Field(0.0, ge=0, description="Ray CPU share of each individual actor; 0 = auto: min(1, cluster CPUs / K)")  # fmt: skip
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, device: str) -> str:
+        if not re.fullmatch(r"cpu|cuda(:\d+)?", device):
+            raise ValueError(f"individual.device must be 'cpu', 'cuda' or 'cuda:N', got {device!r}")
+        return device
+
+
+class EvolutionConfig(_Section):
+    """How stage s+1's population is bred from stage s (Algorithm 1 lines 4-14, Algorithm 2)."""
+
+    SECTION: ClassVar[str] = "evolution"
+    population_size: Int = Field(3, gt=0, description="K")
+    parent_selection: ParentSelection = Field("proportionate", description="proportionate (eq. 16) | top_n (EPC)")
+    selection_alpha: float = Field(3.0, ge=0, description="alpha of eq. 16")
+    selection_form: SelectionForm = Field("monotone", description="monotone: x = r_A | paper: x = |r_A| (see evolution.py)")  # fmt: skip
+    top_n: Int = Field(2, gt=0, description="EPC's number of parents")
+    pairing: Pairing = Field("with_replacement", description="top_n's pairs: with_replacement (a set may pair with itself) | distinct")  # fmt: skip
+    mutation: bool = Field(True, description="reward-guided mutation (Algorithm 2)")
+    mutation_prob: float = Field(0.25, ge=0, le=1, description="mu")
+    validation_episodes: Int = Field(25, gt=0, description="T_m")
+    validation_rewards: ValidationRewards = Field("noisy", description="what validation sees: noisy (deployment) | true")  # fmt: skip
+    test_episodes: Int = Field(10_000, gt=0, description="T_o, in the noise-free game")
+
+    @model_validator(mode="after")
+    def _pairs(self) -> EvolutionConfig:
+        if self.pairing == "distinct" and self.top_n < 2:
+            raise ValueError(f"evolution.pairing=distinct needs evolution.top_n >= 2, got {self.top_n}")
+        return self
+
+
+class CurriculumConfig(_Section):
+    """The stages: game sizes and training episodes per stage (the paper: 3 -> 6 -> 12; 1e5, 5e4, 5e4)."""
+
+    SECTION: ClassVar[str] = "curriculum"
+    enabled: bool = Field(True, description="False: train the last stage's N directly for the sum of all episodes (MADDPG baselines)")  # fmt: skip
+    stage_agents: Ints = (3, 6, 12)
+    stage_episodes: Ints = (100_000, 50_000, 50_000)
+
+    @model_validator(mode="after")
+    def _stages(self) -> CurriculumConfig:
+        agents, episodes = self.stage_agents, self.stage_episodes
+        if not agents:
+            raise ValueError("curriculum.stage_agents must list at least one stage")
+        if len(agents) != len(episodes):
+            raise ValueError(
+                f"curriculum.stage_episodes must have one entry per stage ({len(agents)}), got {len(episodes)}"
+            )
+        for s, (n, e) in enumerate(zip(agents, episodes, strict=True)):
+            if n < 1 or e < 1:
+                raise ValueError(f"curriculum stage {s}: agents and episodes must be >= 1, got {n} and {e}")
+            if s and n != 2 * agents[s - 1]:
+                raise ValueError(f"curriculum.stage_agents must double each stage (P1' u P2'), got {list(agents)}")
+        return self
+
+    @property
+    def stages(self) -> tuple[tuple[int, int], ...]:
+        """(agents, episodes) per stage actually trained."""
+        if self.enabled:
+            return tuple(zip(self.stage_agents, self.stage_episodes, strict=True))
+        return ((self.stage_agents[-1], sum(self.stage_episodes)),)
+
+
+def _field_comments(cls: type) -> dict[str, str]:
+    """The ``# comment`` after each field of a dataclass, read from its source (empty when there is none)."""
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    pattern = re.compile(r"^\s+(\w+): [^=\n]+=[^#\n]*#\s*(.+)$", re.M)
+    return {m.group(1): m.group(2).strip() for m in pattern.finditer(source)}
+
+
+def _env_model() -> type[BaseModel]:
+    """GameConfig's fields as a strict model (the ``env`` section's keys, types, defaults and comments)."""
+    hints, notes = typing.get_type_hints(GameConfig), _field_comments(GameConfig)
+    ours = {int: Int, int | None: Int | None}
+    fields = {
+        f.name: (ours.get(hints[f.name], hints[f.name]), Field(f.default, description=notes.get(f.name)))
+        for f in dataclasses.fields(GameConfig)
+    }
+    return create_model("EnvConfig", __config__=STRICT, **fields)  # type: ignore[call-overload]
+
+
+EnvConfig = _env_model()
+
+
+class _GameSection:
+    """``env``: validated as EnvConfig, held as the game's own frozen GameConfig (whose checks then run)."""
+
+    @classmethod
+    def __get_pydantic_core_schema__(cls, source: Any, handler: GetCoreSchemaHandler) -> core_schema.CoreSchema:
+        def build(value: Any, validate: core_schema.ValidatorFunctionWrapHandler) -> GameConfig:
+            if isinstance(value, GameConfig):
+                return value
+            return GameConfig(**dict(validate(value)))
+
+        return core_schema.no_info_wrap_validator_function(
+            build,
+            handler.generate_schema(EnvConfig),
+            serialization=core_schema.plain_serializer_function_ser_schema(dataclasses.asdict),
+        )
+
+
+class RunConfig(_Section):
+    """A whole EDPC (or baseline) run."""
+
+    name: str = Field("edpc", description="MLflow experiment name")
+    algorithm: str = Field("edpc", description="edpc | epc | maddpg | r_maddpg | ra_epc | ra_epc_mutation (presets: ALGORITHMS)")  # fmt: skip
+    seed: Int = 0
+    tracking_uri: str = Field("", description='"" = MLFLOW_TRACKING_URI or sqlite:///<cwd>/mlflow.db')
+    storage_path: str = Field("edpc_runs", description="checkpoints: a local path or a pyarrow filesystem URI")
+    results_dir: str = Field("", description='"" = off; else each finished run writes <results_dir>/<name>/<record>.json (results.py)')  # fmt: skip
+    progress_every_s: float = Field(10.0, description="seconds between progress lines")
+    env: Annotated[GameConfig, _GameSection] = Field(default_factory=GameConfig)
+    learner: LearnerConfig = Field(default_factory=LearnerConfig)
+    individual: IndividualConfig = Field(default_factory=IndividualConfig)
+    evolution: EvolutionConfig = Field(default_factory=EvolutionConfig)
+    curriculum: CurriculumConfig = Field(default_factory=CurriculumConfig)
+
+    @field_validator("algorithm")
+    @classmethod
+    def _algorithm(cls, algorithm: str) -> str:
+        if algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}; got {algorithm!r}")
+        return algorithm
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, name: str) -> str:
+        if name.strip(".") == "":  # '.' or '..': the experiment folder would escape
+            raise ValueError(f"name must not be {name!r}: it names the run folder below storage_path")
+        if not re.fullmatch(r"[A-Za-z0-9_.\-]+", name):
+            raise ValueError(f"name must be letters, digits, '_', '-' or '.', got {name!r}")
+        return name
+
+    @model_validator(mode="after")
+    def _across_sections(self, info: ValidationInfo) -> RunConfig:
+        if (info.context or {}).get("fields_only"):  # config_from_dict: values first, then preset conflicts
+            return self
+        ev = self.evolution
+        if ev.parent_selection == "top_n" and ev.top_n > ev.population_size:
+            raise ValueError(
+                f"evolution.top_n ({ev.top_n}) must be <= evolution.population_size ({ev.population_size})"
+            )
+        if not self.learner.attention and self.curriculum.enabled and len(self.curriculum.stage_agents) > 1:
+            raise ValueError(
+                f"learner.variant={self.learner.variant!r} has MLP networks that exist only for a fixed N: "
+                "set curriculum.enabled=false or use an attention variant (a_maddpg, ra_maddpg)"
+            )
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """The nested tree (tuples stay tuples), as results records and ``config.json`` hold it."""
+        return self.model_dump()
+
+    def flat(self) -> dict[str, Any]:
+        """Dotted-path -> value (lists for tuples), for MLflow params."""
+        return flatten(self.to_dict())
+
+
+# Presets: what each algorithm is. A file or --set may restate a preset's value, not contradict it (load_config).
+ALGORITHMS: dict[str, dict[str, Any]] = {
+    "edpc": {"learner.variant": "ra_maddpg", "evolution.parent_selection": "proportionate",
+             "evolution.mutation": True, "curriculum.enabled": True},
+    "epc": {"learner.variant": "a_maddpg", "evolution.parent_selection": "top_n",
+            "evolution.mutation": False, "curriculum.enabled": True},
+    # The baselines train one system per seed (K = 1), as the paper does.
+    "maddpg": {"learner.variant": "maddpg", "curriculum.enabled": False, "evolution.population_size": 1},
+    "r_maddpg": {"learner.variant": "r_maddpg", "curriculum.enabled": False, "evolution.population_size": 1},
+    # Table II: RA-MADDPG with EPC's curriculum (no diversity), then + mutation; + both (= edpc).
+    "ra_epc": {"learner.variant": "ra_maddpg", "evolution.parent_selection": "top_n",
+               "evolution.mutation": False, "curriculum.enabled": True},
+    "ra_epc_mutation": {"learner.variant": "ra_maddpg", "evolution.parent_selection": "top_n",
+                        "evolution.mutation": True, "curriculum.enabled": True},
+}  # fmt: skip
+SECTIONS: dict[str, type[BaseModel]] = {
+    "": RunConfig, "env": EnvConfig, "learner": LearnerConfig, "individual": IndividualConfig,
+    "evolution": EvolutionConfig, "curriculum": CurriculumConfig,
+}  # fmt: skip
+
+
+def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1}; tuples become lists (as JSON and MLflow show them)."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+_KINDS = {
+    "bool_type": "must be true or false", "int_type": "must be an integer", "int_from_float": "must be an integer",
+    "float_type": "must be a finite number", "finite_number": "must be a finite number",
+    "string_type": "must be a string", "tuple_type": "must be a list", "model_type": "must be a section (mapping)",
+}  # fmt: skip
+_BOUNDS = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
+
+
+def _dotted(loc: tuple[Any, ...]) -> str:
+    return "".join(f"[{part}]" if isinstance(part, int) else f".{part}" for part in loc).lstrip(".")
+
+
+def _one_error(error: Any, prefix: tuple[str, ...]) -> str:
+    """One pydantic error (``ValidationError.errors()`` item) in our words, naming its dotted path."""
+    loc, kind, ctx, got = (*prefix, *error["loc"]), error["type"], error.get("ctx") or {}, error.get("input")
+    path, section = _dotted(loc), _dotted(loc[:-1])
+    if kind == "extra_forbidden":
+        allowed = ", ".join(sorted(SECTIONS[section].model_fields)) if section in SECTIONS else "none"
+        return f"unknown key {path} in {section or 'the top level'}; allowed: {allowed}"
+    if kind == "invalid_key":
+        return f"{section or 'the top level'}: keys must be names, got {loc[-1]!r}"
+    if kind == "literal_error":
+        allowed = re.findall(r"'([^']*)'", ctx["expected"])
+        return f"{path} must be one of {', '.join(allowed)}; got {got!r}"
+    if kind in _BOUNDS:
+        return f"{path} must be {_BOUNDS[kind]} {next(iter(ctx.values()))}, got {got!r}"
+    if kind in _KINDS:
+        return f"{path} {_KINDS[kind]}, got {got!r}"
+    if kind == "value_error":  # our validators and GameConfig's name their fields themselves
+        return str(ctx.get("error", error["msg"]))
+    return f"{path}: {error['msg']}"
+
+
+def config_error(err: ValidationError, section: str = "") -> ConfigError:
+    """The ConfigError for a ValidationError of the section at dotted path ``section`` ("" = the top level)."""
+    prefix = tuple(section.split(".")) if section else ()
+    messages = list(dict.fromkeys(_one_error(e, prefix) for e in err.errors(include_url=False)))
+    return ConfigError("; ".join(messages))
+
+
+def describe_fields(cls: type[BaseModel] | None = None, prefix: str = "") -> list[str]:
+    """One line per config field: dotted path, default and the field's doc (the ``--help`` of train/sweep).
+
+    Presets are not applied: ``algorithm`` sets ``learner.variant``, ``evolution.*`` and ``curriculum.enabled``
+    (``ALGORITHMS``)."""
+    cls = cls or RunConfig
+    lines: list[str] = []
+    for name, info in cls.model_fields.items():
+        path = f"{prefix}{name}"
+        section = SECTIONS.get(path)
+        if section is not None:
+            lines.append(f"{path}:")
+            lines += describe_fields(section, f"{path}.")
+            continue
+        default = info.get_default(call_default_factory=True)
+        text = f"  {path}={json_like(list(default) if isinstance(default, tuple) else default)}"
+        lines.append(f"{text:<44} {info.description}" if info.description else text)
+    return lines
+
+
+def json_like(value: Any) -> str:
+    """A default as it is written after ``--set key=`` (YAML): ``true``, ``[3, 6, 12]``, ``''``."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if value == "":
+        return "''"
+    return str(value)
