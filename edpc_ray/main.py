@@ -602,7 +602,7 @@ def _fields_epilog(examples: str) -> str:
 
     return (
         f"{examples}\n\nconfig fields (--set KEY=VALUE; a YAML file holds only what differs from these defaults; "
-        "algorithm's preset fills learner.variant, evolution.* and curriculum.enabled unless given):\n"
+        "algorithm's preset sets learner.variant, evolution.* and curriculum.enabled: restate, do not contradict):\n"
         + "\n".join(describe_fields())
     )
 

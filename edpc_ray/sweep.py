@@ -76,7 +76,7 @@ def grid_points(grid: dict[str, list[Any]], seeds: int) -> list[dict[str, Any]]:
 def point_config(base: dict[str, Any], point: dict[str, Any], keep: tuple[str, ...] = (), **extra: Any) -> RunConfig:
     """A grid point's config: the base with the point's overrides. A point that sets ``algorithm`` takes that
     algorithm's preset, except for the dotted paths in ``keep`` (what the file or ``--set`` set explicitly: they
-    win over every swept algorithm's preset, exactly as in ``train --set algorithm=...``)."""
+    win over every swept algorithm's preset, where ``train`` would refuse the contradiction)."""
     tree = without_preset(base, keep=keep) if "algorithm" in point else base
     return config_from_dict(tree, {**point, **extra})
 

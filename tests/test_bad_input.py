@@ -177,7 +177,7 @@ def _sweep_configs(tmp_path: Path, grid: list[str], sets: list[str], config_path
     from edpc_ray.sweep import parse_grid, sweep_points
 
     sets = [*sets, f"storage_path={tmp_path / 'runs'}"]
-    config = load_config(config_path, sets)
+    config = load_config(config_path, sets, check_preset=False)  # a sweep's base over algorithm (main.cmd_sweep)
     return [c for _, _, c in sweep_points(config, parse_grid(grid), 1, sets, config_path)]
 
 
@@ -201,7 +201,7 @@ def test_sweep_explicit_setting_wins_over_each_swept_preset_and_is_reported(tmp_
     configs = _sweep_configs(tmp_path, ["algorithm=edpc,epc"], ["evolution.mutation=false"])
     assert [(c.learner.variant, c.evolution.mutation) for c in configs] == [("ra_maddpg", False), ("a_maddpg", False)]
     sets = ["evolution.mutation=false", f"storage_path={tmp_path / 'runs'}", f"tracking_uri=sqlite:///{tmp_path}/m.db"]
-    run_sweep(load_config(None, sets), parse_grid(["algorithm=edpc,epc"]), seeds=1, overrides=sets)
+    run_sweep(load_config(None, sets, check_preset=False), parse_grid(["algorithm=edpc,epc"]), seeds=1, overrides=sets)
     out = capsys.readouterr().out
     assert "evolution.mutation=False (set explicitly) overrides algorithm=edpc's preset evolution.mutation=True" in out
     assert "algorithm=epc's preset" not in out  # epc's preset agrees
@@ -221,6 +221,19 @@ def test_sweep_refuses_bad_points_before_ray(no_ray, tmp_path, capsys) -> None:
     err = capsys.readouterr().err
     assert code == 2, err
     assert "sweep point algorithm=edpc-seed=0" in err and "MLP networks" in err
+
+
+def test_train_refuses_a_preset_contradiction_that_a_sweep_over_algorithm_accepts(no_ray, tmp_path, capsys) -> None:
+    sets = ["--set", "evolution.mutation=false", "--set", "learner.variant=maddpg", "--set", f"storage_path={tmp_path}"]
+    assert main.cli(["train", "--config", str(SMOKE), *sets]) == 2
+    err = capsys.readouterr().err
+    assert "learner.variant=maddpg contradicts algorithm=edpc" in err and "evolution.mutation=false contradicts" in err
+    grid = ["--grid", "algorithm=maddpg,edpc", "--set", "algorithm=maddpg"]
+    assert main.cli(["sweep", "--config", str(SMOKE), *grid, *sets]) == 2
+    err = capsys.readouterr().err  # the base loads; the point the explicit MLP variant makes invalid fails
+    assert "sweep point algorithm=edpc-seed=0" in err and "MLP networks" in err and "contradicts" not in err
+    assert main.cli(["sweep", "--config", str(SMOKE), "--grid", "seed=0,1", *sets]) == 2
+    assert "learner.variant=maddpg contradicts algorithm=edpc" in capsys.readouterr().err  # no algorithm axis
 
 
 def test_sweep_gives_an_explicit_population_size_to_the_k1_baselines(tmp_path) -> None:

@@ -84,9 +84,9 @@ def test_a_quoted_number_is_refused_and_an_int_is_a_float(tmp_path):
 
 
 def test_sections_built_directly_raise_config_errors_and_are_frozen():
-    with pytest.raises(ConfigError, match="learner.variant must be one of maddpg, r_maddpg, a_maddpg, ra_maddpg"):
+    with pytest.raises(ConfigError, match=r"learner\.variant must be one of maddpg, r_maddpg, a_maddpg, ra_maddpg"):
         LearnerConfig(variant="foo")
-    with pytest.raises(ConfigError, match="unknown key learner.lrr in learner; allowed: batch_size, "):
+    with pytest.raises(ConfigError, match=r"unknown key learner\.lrr in learner; allowed: batch_size, "):
         LearnerConfig(lrr=1)
     with pytest.raises(ValueError, match="frozen"):
         load_config(None).learner.hidden = 8  # type: ignore[misc]
@@ -117,7 +117,7 @@ def test_a_setting_that_contradicts_the_preset_names_both(tmp_path):
     with pytest.raises(ConfigError, match=r"learner\.variant=ra_maddpg contradicts algorithm=maddpg, whose preset "
                                           r"sets learner\.variant=maddpg"):  # fmt: skip
         load_config(path)
-    with pytest.raises(ConfigError, match="evolution.mutation must be true or false"):  # the value's own error first
+    with pytest.raises(ConfigError, match=r"evolution\.mutation must be true or false"):  # the value's own error first
         load_config(None, ["algorithm=epc", "evolution.mutation=3"])
     mixed = load_config(path, check_preset=False)  # a sweep's base: the explicit setting wins
     assert (mixed.algorithm, mixed.learner.variant) == ("maddpg", "ra_maddpg")

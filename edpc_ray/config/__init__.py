@@ -7,9 +7,10 @@ Table II ablations) that sets the fields defining it; a file or ``--set`` may re
 
 - ``schema``: the models (``RunConfig`` and its sections), ``ALGORITHMS``, ``describe_fields`` (``--help``).
 - ``loading``: files and ``--set`` items to a ``RunConfig``, the preset step, the sweep's ``without_preset``.
-- ``yaml_safe``: the YAML reader (no tags, no duplicate keys, no alias bombs).
+- ``yaml_safe``: the YAML reader (no tags, no duplicate keys, no alias bombs); ``errors``: ``ConfigError``.
 """
 
+from edpc_ray.config.errors import ConfigError
 from edpc_ray.config.loading import (
     config_from_dict,
     explicit_paths,
@@ -28,7 +29,6 @@ from edpc_ray.config.schema import (
     SELECTION_FORMS,
     VALIDATION_REWARDS,
     VARIANTS,
-    ConfigError,
     CurriculumConfig,
     EnvConfig,
     EvolutionConfig,

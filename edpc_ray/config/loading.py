@@ -15,7 +15,8 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from edpc_ray.config.schema import ALGORITHMS, ConfigError, RunConfig, config_error, flatten, json_like
+from edpc_ray.config.errors import ConfigError, config_error
+from edpc_ray.config.schema import ALGORITHMS, SECTIONS, RunConfig, flatten, json_like
 from edpc_ray.config.yaml_safe import safe_load
 
 DEFAULT_ALGORITHM = "edpc"
@@ -109,7 +110,7 @@ def _validate(tree: dict[str, Any], fields_only: bool = False) -> RunConfig:
     try:
         return RunConfig.model_validate(tree, context={"fields_only": fields_only})
     except ValidationError as err:
-        raise config_error(err) from None
+        raise config_error(err, SECTIONS) from None
 
 
 def _read_tree(path: Path) -> dict[str, Any]:

@@ -28,11 +28,8 @@ from pydantic import (
 )
 from pydantic_core import core_schema
 
+from edpc_ray.config.errors import config_error
 from edpc_ray.envs.food_collection import GameConfig
-
-
-class ConfigError(ValueError):
-    """A config value is invalid; the message names the dotted path and what is allowed."""
 
 
 def _whole_number(value: Any) -> Any:
@@ -74,7 +71,7 @@ class _Section(BaseModel):
         try:
             super().__init__(**data)
         except ValidationError as err:
-            raise config_error(err, self.SECTION) from None
+            raise config_error(err, SECTIONS, self.SECTION) from None
 
     __init__.__pydantic_base_init__ = True  # type: ignore[attr-defined]  # validation of a tree need not call it
 
@@ -83,7 +80,9 @@ class LearnerConfig(_Section):
     """RA-MADDPG and its variants (paper section III; defaults from the public MADDPG/EPC/R-MADDPG code)."""
 
     SECTION: ClassVar[str] = "learner"
-    variant: Variant = Field("ra_maddpg", description="maddpg | r_maddpg (MLP nets) | a_maddpg (EPC) | ra_maddpg (attention)")  # fmt: skip
+    variant: Variant = Field(
+        "ra_maddpg", description="maddpg | r_maddpg (MLP nets) | a_maddpg (EPC) | ra_maddpg (attention)"
+    )
     hidden: Int = Field(64, gt=0, description="width of every hidden layer and embedding")
     lr_actor: float = Field(1e-3, gt=0)
     lr_critic: float = Field(1e-2, gt=0)
@@ -91,16 +90,26 @@ class LearnerConfig(_Section):
     gamma: float = Field(0.95, ge=0, le=1)
     tau: float = Field(0.01, ge=0, le=1, description="Polyak rate of the target networks")
     batch_size: Int = Field(1024, gt=0)
-    update_every: Int = Field(100, gt=0, description="one update of all agents per this many collected transitions (joint steps)")  # fmt: skip
+    update_every: Int = Field(
+        100, gt=0, description="one update of all agents per this many collected transitions (joint steps)"
+    )
     warmup_transitions: Int = Field(25_600, ge=0, description="transitions in the replay before the first update")
     grad_clip: float = Field(0.5, gt=0, description="per-agent gradient-norm clip")
     logit_penalty: float = Field(1e-3, ge=0, description="actor regulariser on the policy's logits")
     nature_lambda: float = Field(1.0, ge=0, description="lambda of the nature loss MSE(r^, r~) + lambda * mean(r^)")
-    nature_reward: NatureReward = Field("online", description="which Nat gives the critic target's reward (eq. 11): online | target (Nat')")  # fmt: skip
+    nature_reward: NatureReward = Field(
+        "online", description="which Nat gives the critic target's reward (eq. 11): online | target (Nat')"
+    )
     replay_capacity: Int = Field(1_000_000, gt=0, description="transitions (joint steps of one game)")
-    dtype: Dtype = Field("auto", description="auto (bf16 where native: CUDA, avx512_bf16 or AMX; else fp32) | float32 | bfloat16")  # fmt: skip
-    food_relations: bool = Field(False, description="attention: each food also carries the nearest other agent's distance to it")  # fmt: skip
-    entity_embed: Int = Field(0, ge=0, description="attention: width of the per-entity embedding keys/values come from (0: linear keys)")  # fmt: skip
+    dtype: Dtype = Field(
+        "auto", description="auto (bf16 where native: CUDA, avx512_bf16 or AMX; else fp32) | float32 | bfloat16"
+    )
+    food_relations: bool = Field(
+        False, description="attention: each food also carries the nearest other agent's distance to it"
+    )
+    entity_embed: Int = Field(
+        0, ge=0, description="attention: width of the per-entity embedding keys/values come from (0: linear keys)"
+    )
 
     @property
     def attention(self) -> bool:
@@ -118,7 +127,9 @@ class IndividualConfig(_Section):
     n_envs: Int = Field(32, gt=0, description="B parallel games")
     device: str = Field("cpu", description="cpu | cuda | cuda:N")
     torch_threads: Int = Field(1, gt=0, description="torch.set_num_threads in each individual actor")
-    num_cpus: float = Field(0.0, ge=0, description="Ray CPU share of each individual actor; 0 = auto: min(1, cluster CPUs / K)")  # fmt: skip
+    num_cpus: float = Field(
+        0.0, ge=0, description="Ray CPU share of each individual actor; 0 = auto: min(1, cluster CPUs / K)"
+    )
 
     @field_validator("device")
     @classmethod
@@ -135,13 +146,19 @@ class EvolutionConfig(_Section):
     population_size: Int = Field(3, gt=0, description="K")
     parent_selection: ParentSelection = Field("proportionate", description="proportionate (eq. 16) | top_n (EPC)")
     selection_alpha: float = Field(3.0, ge=0, description="alpha of eq. 16")
-    selection_form: SelectionForm = Field("monotone", description="monotone: x = r_A | paper: x = |r_A| (see evolution.py)")  # fmt: skip
+    selection_form: SelectionForm = Field(
+        "monotone", description="monotone: x = r_A | paper: x = |r_A| (see evolution.py)"
+    )
     top_n: Int = Field(2, gt=0, description="EPC's number of parents")
-    pairing: Pairing = Field("with_replacement", description="top_n's pairs: with_replacement (a set may pair with itself) | distinct")  # fmt: skip
+    pairing: Pairing = Field(
+        "with_replacement", description="top_n's pairs: with_replacement (a set may pair with itself) | distinct"
+    )
     mutation: bool = Field(True, description="reward-guided mutation (Algorithm 2)")
     mutation_prob: float = Field(0.25, ge=0, le=1, description="mu")
     validation_episodes: Int = Field(25, gt=0, description="T_m")
-    validation_rewards: ValidationRewards = Field("noisy", description="what validation sees: noisy (deployment) | true")  # fmt: skip
+    validation_rewards: ValidationRewards = Field(
+        "noisy", description="what validation sees: noisy (deployment) | true"
+    )
     test_episodes: Int = Field(10_000, gt=0, description="T_o, in the noise-free game")
 
     @model_validator(mode="after")
@@ -155,7 +172,9 @@ class CurriculumConfig(_Section):
     """The stages: game sizes and training episodes per stage (the paper: 3 -> 6 -> 12; 1e5, 5e4, 5e4)."""
 
     SECTION: ClassVar[str] = "curriculum"
-    enabled: bool = Field(True, description="False: train the last stage's N directly for the sum of all episodes (MADDPG baselines)")  # fmt: skip
+    enabled: bool = Field(
+        True, description="False: train the last stage's N directly for the sum of all episodes (MADDPG baselines)"
+    )
     stage_agents: Ints = (3, 6, 12)
     stage_episodes: Ints = (100_000, 50_000, 50_000)
 
@@ -228,11 +247,15 @@ class RunConfig(_Section):
     """A whole EDPC (or baseline) run."""
 
     name: str = Field("edpc", description="MLflow experiment name")
-    algorithm: str = Field("edpc", description="edpc | epc | maddpg | r_maddpg | ra_epc | ra_epc_mutation (presets: ALGORITHMS)")  # fmt: skip
+    algorithm: str = Field(
+        "edpc", description="edpc | epc | maddpg | r_maddpg | ra_epc | ra_epc_mutation (presets: ALGORITHMS)"
+    )
     seed: Int = 0
     tracking_uri: str = Field("", description='"" = MLFLOW_TRACKING_URI or sqlite:///<cwd>/mlflow.db')
     storage_path: str = Field("edpc_runs", description="checkpoints: a local path or a pyarrow filesystem URI")
-    results_dir: str = Field("", description='"" = off; else each finished run writes <results_dir>/<name>/<record>.json (results.py)')  # fmt: skip
+    results_dir: str = Field(
+        "", description='"" = off; else each finished run writes <results_dir>/<name>/<record>.json (results.py)'
+    )
     progress_every_s: float = Field(10.0, description="seconds between progress lines")
     env: Annotated[GameConfig, _GameSection] = Field(default_factory=GameConfig)
     learner: LearnerConfig = Field(default_factory=LearnerConfig)
@@ -311,46 +334,6 @@ def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[f"{prefix}{key}"] = list(value) if isinstance(value, tuple) else value
     return out
-
-
-_KINDS = {
-    "bool_type": "must be true or false", "int_type": "must be an integer", "int_from_float": "must be an integer",
-    "float_type": "must be a finite number", "finite_number": "must be a finite number",
-    "string_type": "must be a string", "tuple_type": "must be a list", "model_type": "must be a section (mapping)",
-}  # fmt: skip
-_BOUNDS = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
-
-
-def _dotted(loc: tuple[Any, ...]) -> str:
-    return "".join(f"[{part}]" if isinstance(part, int) else f".{part}" for part in loc).lstrip(".")
-
-
-def _one_error(error: Any, prefix: tuple[str, ...]) -> str:
-    """One pydantic error (``ValidationError.errors()`` item) in our words, naming its dotted path."""
-    loc, kind, ctx, got = (*prefix, *error["loc"]), error["type"], error.get("ctx") or {}, error.get("input")
-    path, section = _dotted(loc), _dotted(loc[:-1])
-    if kind == "extra_forbidden":
-        allowed = ", ".join(sorted(SECTIONS[section].model_fields)) if section in SECTIONS else "none"
-        return f"unknown key {path} in {section or 'the top level'}; allowed: {allowed}"
-    if kind == "invalid_key":
-        return f"{section or 'the top level'}: keys must be names, got {loc[-1]!r}"
-    if kind == "literal_error":
-        allowed = re.findall(r"'([^']*)'", ctx["expected"])
-        return f"{path} must be one of {', '.join(allowed)}; got {got!r}"
-    if kind in _BOUNDS:
-        return f"{path} must be {_BOUNDS[kind]} {next(iter(ctx.values()))}, got {got!r}"
-    if kind in _KINDS:
-        return f"{path} {_KINDS[kind]}, got {got!r}"
-    if kind == "value_error":  # our validators and GameConfig's name their fields themselves
-        return str(ctx.get("error", error["msg"]))
-    return f"{path}: {error['msg']}"
-
-
-def config_error(err: ValidationError, section: str = "") -> ConfigError:
-    """The ConfigError for a ValidationError of the section at dotted path ``section`` ("" = the top level)."""
-    prefix = tuple(section.split(".")) if section else ()
-    messages = list(dict.fromkeys(_one_error(e, prefix) for e in err.errors(include_url=False)))
-    return ConfigError("; ".join(messages))
 
 
 def describe_fields(cls: type[BaseModel] | None = None, prefix: str = "") -> list[str]:

@@ -12,7 +12,7 @@ from typing import Any
 
 import yaml
 
-from edpc_ray.config.schema import ConfigError
+from edpc_ray.config.errors import ConfigError
 
 
 class _Loader(yaml.SafeLoader):
