@@ -233,15 +233,15 @@ def test_recursive_and_exploding_aliases_are_refused(tmp_path):
 
 
 def test_baselines_train_one_system_per_seed_unless_asked():
-    """The paper trains one MADDPG / R-MADDPG per seed: their presets set K = 1."""
+    """The paper trains one MADDPG / R-MADDPG per seed: K = 1 is their default, which a user may change."""
     root = ROOT / "configs"
     for algorithm in ("maddpg", "r_maddpg"):
         assert load_config(None, [f"algorithm={algorithm}"]).evolution.population_size == 1
         assert load_config(root / "paper.yaml", [f"algorithm={algorithm}"]).evolution.population_size == 1
-        with pytest.raises(ConfigError, match=f"evolution.population_size=3 contradicts algorithm={algorithm}"):
-            load_config(None, [f"algorithm={algorithm}", "evolution.population_size=3"])
-        asked = load_config(None, [f"algorithm={algorithm}", "evolution.population_size=3"], check_preset=False)
-        assert asked.evolution.population_size == 3  # a sweep's explicit K wins (tests/test_bad_input.py)
+        asked = load_config(None, [f"algorithm={algorithm}", "evolution.population_size=3"])
+        assert asked.evolution.population_size == 3  # asked for: a population of three baseline systems
+        swept = load_config(None, [f"algorithm={algorithm}", "evolution.population_size=3"], check_preset=False)
+        assert swept.evolution.population_size == 3  # a sweep's explicit K wins (tests/test_bad_input.py)
     assert load_config(root / "maddpg.yaml").evolution.population_size == 1
     for algorithm in ("edpc", "epc", "ra_epc", "ra_epc_mutation"):
         assert load_config(root / "paper.yaml", [f"algorithm={algorithm}"]).evolution.population_size == 3

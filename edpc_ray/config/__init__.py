@@ -5,7 +5,7 @@ is a number, ``lr: "3e-4"`` is refused) and cross-field violations fail at start
 the field's dotted path and what it allows. ``algorithm`` names a preset (the paper's four algorithms and the
 Table II ablations) that sets the fields defining it; a file or ``--set`` may restate them, not contradict them.
 
-- ``schema``: the models (``RunConfig`` and its sections), ``ALGORITHMS``, ``describe_fields`` (``--help``).
+- ``schema``: the models (``RunConfig`` and its sections), ``ALGORITHMS`` (+ ``ALGORITHM_DEFAULTS``), ``describe_fields`` (``--help``).
 - ``loading``: files and ``--set`` items to a ``RunConfig``, the preset step, the sweep's ``without_preset``.
 - ``yaml_safe``: the YAML reader (no tags, no duplicate keys, no alias bombs); ``errors``: ``ConfigError``.
 """
@@ -21,6 +21,7 @@ from edpc_ray.config.loading import (
     without_preset,
 )
 from edpc_ray.config.schema import (
+    ALGORITHM_DEFAULTS,
     ALGORITHMS,
     DTYPES,
     NATURE_REWARDS,
@@ -40,7 +41,7 @@ from edpc_ray.config.schema import (
 )
 
 __all__ = [
-    "ALGORITHMS", "DTYPES", "NATURE_REWARDS", "PAIRINGS", "PARENT_SELECTIONS", "SELECTION_FORMS",
+    "ALGORITHM_DEFAULTS", "ALGORITHMS", "DTYPES", "NATURE_REWARDS", "PAIRINGS", "PARENT_SELECTIONS", "SELECTION_FORMS",
     "VALIDATION_REWARDS", "VARIANTS", "ConfigError", "CurriculumConfig", "EnvConfig", "EvolutionConfig",
     "IndividualConfig", "LearnerConfig", "RunConfig", "config_from_dict", "describe_fields", "explicit_paths",
     "json_like", "load_config", "parse_overrides", "parse_value", "preset_overrides", "without_preset",

@@ -2,6 +2,7 @@
 
 A preset (``ALGORITHMS``) is what an algorithm *is*: it fills the fields it names, and a file or ``--set`` may
 restate them but not contradict them (``algorithm=maddpg`` with ``learner.variant=ra_maddpg`` fails, naming both).
+``ALGORITHM_DEFAULTS`` are what an algorithm brings but a user may change (the baselines' K = 1).
 The one exception is a sweep over ``algorithm``: its base config's explicit settings then win over each swept
 algorithm's preset (``without_preset`` / ``explicit_paths``), and the sweep prints them (``preset_overrides``).
 """
@@ -16,7 +17,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from edpc_ray.config.errors import ConfigError, config_error
-from edpc_ray.config.schema import ALGORITHMS, SECTIONS, RunConfig, flatten, json_like
+from edpc_ray.config.schema import ALGORITHM_DEFAULTS, ALGORITHMS, SECTIONS, RunConfig, flatten, json_like
 from edpc_ray.config.yaml_safe import safe_load
 
 DEFAULT_ALGORITHM = "edpc"
@@ -99,6 +100,9 @@ def config_from_dict(
             _set_dotted(tree, path, value)
         elif check_preset and (given != value or isinstance(given, bool) != isinstance(value, bool)):
             conflicts.append(_contradiction(algorithm, path, given, value))
+    for path, value in ALGORITHM_DEFAULTS.get(algorithm, {}).items():
+        if _get_dotted(tree, path) is _ABSENT:
+            _set_dotted(tree, path, value)
     if conflicts:
         _validate(tree, fields_only=True)  # a value that is wrong in itself is reported as such
         raise ConfigError("; ".join(conflicts))
@@ -159,7 +163,8 @@ def without_preset(tree: dict[str, Any], keep: typing.Iterable[str] = ()) -> dic
     """
     out = copy.deepcopy(tree)
     out.pop("algorithm", None)
-    for path in {p for preset in ALGORITHMS.values() for p in preset} - set(keep):
+    presets = (*ALGORITHMS.values(), *ALGORITHM_DEFAULTS.values())
+    for path in {p for preset in presets for p in preset} - set(keep):
         section, key = path.split(".")
         out.get(section, {}).pop(key, None)
     return out

@@ -310,15 +310,20 @@ ALGORITHMS: dict[str, dict[str, Any]] = {
              "evolution.mutation": True, "curriculum.enabled": True},
     "epc": {"learner.variant": "a_maddpg", "evolution.parent_selection": "top_n",
             "evolution.mutation": False, "curriculum.enabled": True},
-    # The baselines train one system per seed (K = 1), as the paper does.
-    "maddpg": {"learner.variant": "maddpg", "curriculum.enabled": False, "evolution.population_size": 1},
-    "r_maddpg": {"learner.variant": "r_maddpg", "curriculum.enabled": False, "evolution.population_size": 1},
+    "maddpg": {"learner.variant": "maddpg", "curriculum.enabled": False},
+    "r_maddpg": {"learner.variant": "r_maddpg", "curriculum.enabled": False},
     # Table II: RA-MADDPG with EPC's curriculum (no diversity), then + mutation; + both (= edpc).
     "ra_epc": {"learner.variant": "ra_maddpg", "evolution.parent_selection": "top_n",
                "evolution.mutation": False, "curriculum.enabled": True},
     "ra_epc_mutation": {"learner.variant": "ra_maddpg", "evolution.parent_selection": "top_n",
                         "evolution.mutation": True, "curriculum.enabled": True},
 }  # fmt: skip
+# Defaults an algorithm brings that a file or --set may change (a budget, not what the algorithm is): the
+# baselines train one system per seed (K = 1), as the paper does; evolution.population_size=3 gives them three.
+ALGORITHM_DEFAULTS: dict[str, dict[str, Any]] = {
+    "maddpg": {"evolution.population_size": 1},
+    "r_maddpg": {"evolution.population_size": 1},
+}
 SECTIONS: dict[str, type[BaseModel]] = {
     "": RunConfig, "env": EnvConfig, "learner": LearnerConfig, "individual": IndividualConfig,
     "evolution": EvolutionConfig, "curriculum": CurriculumConfig,
