@@ -146,3 +146,31 @@ def test_load_agents_refuses_an_agent_that_is_not_a_dict() -> None:
     agents = [ind.agent_weights(k) for k in range(3)]
     with pytest.raises(ValueError, match="agent 2 must be a dict of tensors"):
         ind.load_agents([*agents[:2], list(agents[2].values())])
+
+
+# Recorded from the episode loops as they were before the shared rollout (edpc_ray/rollout.py): the same seed
+# must give these numbers (rel 1e-5 leaves room for another CPU's float kernels, not for another draw order).
+PINNED_CURVE = ((8, -8.50466537475586, -8.2461519241333), (16, -15.950812339782715, -14.88611125946045),
+                (24, -15.164806365966797, -15.640974998474121), (32, -12.11755084991455, -12.234663963317871))  # fmt: skip
+PINNED_LOSSES = (0.008810479659587143, 0.12997414916753772, 1.598401327927907)
+PINNED_VALIDATE = (-13.038841809131554, -14.517985695012612, -14.849456335221475)
+PINNED_VALIDATE_TRUE_300 = (-14.562765095457435, -14.038445623616377, -14.386985248848795)
+PINNED_SCRIPTED_FIRST = (123.70510879904032, 122.44693768024445, 122.1022487282753)
+PINNED_RANDOM_FIRST = (-1.1836302727460861, -7.138342350721359, -4.503053784370422)
+
+
+def test_same_seed_gives_the_pinned_numbers() -> None:
+    """train, validate (two rounds, the second cut) and the reference policies reproduce the recorded numbers."""
+    ind = _individual()
+    report = ind.train(32)
+    assert report.updates == 12
+    assert [c[0] for c in report.curve] == [c[0] for c in PINNED_CURVE]
+    assert [x for c in report.curve for x in c[1:]] == pytest.approx([x for c in PINNED_CURVE for x in c[1:]], rel=1e-5)
+    assert (report.critic_loss, report.actor_loss, report.nature_loss) == pytest.approx(PINNED_LOSSES, rel=1e-4)
+    assert tuple(ind.validate(16)) == pytest.approx(PINNED_VALIDATE, rel=1e-5)
+    assert tuple(ind.validate(300, "true")) == pytest.approx(PINNED_VALIDATE_TRUE_300, rel=1e-5)
+    scripted = ind.episode_rewards(5, "true", "scripted", seed=3)
+    random = ind.episode_rewards(5, "true", "random", seed=3)
+    assert scripted.shape == random.shape == (5, 3)
+    assert tuple(scripted[0]) == pytest.approx(PINNED_SCRIPTED_FIRST, rel=1e-6)
+    assert tuple(random[0]) == pytest.approx(PINNED_RANDOM_FIRST, rel=1e-6)
