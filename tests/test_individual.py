@@ -150,8 +150,12 @@ def test_load_agents_refuses_an_agent_that_is_not_a_dict() -> None:
 
 # Recorded from the episode loops as they were before the shared rollout (edpc_ray/rollout.py): the same seed
 # must give these numbers (rel 1e-5 leaves room for another CPU's float kernels, not for another draw order).
-PINNED_CURVE = ((8, -8.50466537475586, -8.2461519241333), (16, -15.950812339782715, -14.88611125946045),
-                (24, -15.164806365966797, -15.640974998474121), (32, -12.11755084991455, -12.234663963317871))  # fmt: skip
+PINNED_CURVE = (
+    (8, -8.50466537475586, -8.2461519241333),
+    (16, -15.950812339782715, -14.88611125946045),
+    (24, -15.164806365966797, -15.640974998474121),
+    (32, -12.11755084991455, -12.234663963317871),
+)
 PINNED_LOSSES = (0.008810479659587143, 0.12997414916753772, 1.598401327927907)
 PINNED_VALIDATE = (-13.038841809131554, -14.517985695012612, -14.849456335221475)
 PINNED_VALIDATE_TRUE_300 = (-14.562765095457435, -14.038445623616377, -14.386985248848795)
