@@ -16,6 +16,7 @@ import torch
 
 from edpc_ray.config import RunConfig, config_from_dict
 from edpc_ray.individual import AgentWeights, Individual, TrainReport
+from edpc_ray.process import prepare_process
 from edpc_ray.storage import Storage
 
 NumpyAgent = dict[str, np.ndarray]
@@ -69,6 +70,7 @@ class IndividualActor:
     def __init__(self, config: dict[str, Any], storage_uri: str, index: int) -> None:
         self.config: RunConfig = config_from_dict(config)
         torch.set_num_threads(self.config.individual.torch_threads)
+        prepare_process(self.config.individual.device)
         self.storage = Storage(storage_uri).child(f"individual_{index}")
         self.index = index
         self.individual: Individual | None = None

@@ -13,11 +13,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import torch
-
 from edpc_ray.envs.food_collection import FoodCollection, GameConfig, GameState, reward_terms
 from edpc_ray.envs.render import draw_frame, frame_strip
 from edpc_ray.policies import scripted_actions, uniform_actions
+from edpc_ray.rollout import Episode, Policy
 from edpc_ray.seeding import derive_seed, torch_generator
 
 POLICIES = ("scripted", "random")
@@ -50,33 +49,29 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(err))
     rng = torch_generator(derive_seed(args.seed, "demo_policy"))
     n, b = config.n_agents, games.batch_size
-    true_return = torch.zeros(b, n)
+    policy: Policy = (lambda obs, state: scripted_actions(state)) if args.policy == "scripted" else (
+        lambda obs, state: uniform_actions(b, n, rng, games.device))  # fmt: skip
+    episode = Episode(games, policy, reset=False)  # the games as built: the strip starts from their state
+    frames, start = [_frame(games.state)], time.perf_counter()
+    states = [step.next_state for step in episode]
+    playing = time.perf_counter() - start  # the policy's actions and the game steps
     occupied = collisions = 0.0
-    frames, stepping = [_frame(games.state)], 0.0
-    for t in range(config.episode_length):
-        if args.policy == "scripted":
-            actions = scripted_actions(games.state)
-        else:
-            actions = uniform_actions(b, n, rng, games.device)
-        start = time.perf_counter()
-        out = games.step(actions)
-        stepping += time.perf_counter() - start
-        true_return += out.true_reward
-        terms = reward_terms(games.state.agent_pos, games.state.food_pos)
+    for state in states:
+        terms = reward_terms(state.agent_pos, state.food_pos)
         occupied += terms.occupied.sum().item() / b  # foods occupied per game, summed over steps
         collisions += terms.contacts.sum().item() / 2 / b  # colliding pairs per game, summed over steps
-        if t + 1 in FRAME_STEPS:
-            frames.append(_frame(games.state))
+        if state.step in FRAME_STEPS:
+            frames.append(_frame(state))
     import matplotlib.image  # only the demo needs it
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     matplotlib.image.imsave(args.out, frame_strip(frames))
     print(f"wrote {os.path.abspath(args.out)}")
-    steps, mean_return = config.episode_length, true_return.mean().item()
+    steps, mean_return = config.episode_length, episode.true_reward.mean().item()
     print(
         f"policy={args.policy} N={n} episodes={b}: mean true episode reward {mean_return:.3f} | "
         f"occupied foods {occupied / steps:.2f} of {config.foods} (mean per step) | "
-        f"collisions {collisions:.2f} per episode (pair-steps) | env-steps/s {b * steps / stepping:,.0f}"
+        f"collisions {collisions:.2f} per episode (pair-steps) | env-steps/s {b * steps / playing:,.0f}"
     )
     return 0
 

@@ -19,6 +19,7 @@ from edpc_ray.envs.food_collection import FoodCollection, GameConfig
 from edpc_ray.learner import AgentSetLearner
 from edpc_ray.policies import scripted_actions, uniform_actions
 from edpc_ray.replay import Replay
+from edpc_ray.rollout import Episode, Policy
 from edpc_ray.seeding import derive_seed, torch_generator
 
 AgentWeights = dict[str, Tensor]  # one agent's networks and targets, CPU tensors keyed "role/param"
@@ -55,10 +56,10 @@ class Individual:
             raise ValueError("individual.device is 'cuda' but torch sees no CUDA device; use individual.device=cpu")
         self.envs = FoodCollection(game, individual.n_envs, seed=derive_seed(seed, "train_games"),
                                    device=self.device, check=False)  # fmt: skip
-        with torch.random.fork_rng(devices=[]):  # weight init from the individual's own seed, not global state
-            torch.manual_seed(derive_seed(seed, "init"))
-            learner_rng = torch_generator(derive_seed(seed, "learner"), self.device)
-            self.learner = AgentSetLearner(learner, game.n_agents, game.foods, learner_rng, self.device)
+        self.learner = AgentSetLearner(
+            learner, game.n_agents, game.foods, torch_generator(derive_seed(seed, "learner"), self.device),
+            self.device, init_generator=torch_generator(derive_seed(seed, "init")),
+        )  # fmt: skip
         self.replay = Replay(
             learner.replay_capacity, game.n_agents, game.foods,
             torch_generator(derive_seed(seed, "replay"), self.device), self.device,
@@ -105,52 +106,34 @@ class Individual:
         """Run ``episodes`` episodes (rounded up to whole rounds of B games), learning as MADDPG does."""
         if episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {episodes}")
-        cfg, envs, b = self.learner_config, self.envs, self.envs.batch_size
-        rounds = math.ceil(episodes / b)
-        losses: list[tuple[float, float, float]] = []
-        noisy_sum = torch.zeros(self.n_agents, device=self.device)
-        true_sum = torch.zeros_like(noisy_sum)
-        curve = []
-        start, updates_before = time.perf_counter(), self.updates
-        for _ in range(rounds):
-            obs = envs.reset()
-            ep_noisy = torch.zeros(b, self.n_agents, device=self.device)
-            ep_true = torch.zeros_like(ep_noisy)
-            for _ in range(self.game.episode_length):
-                state = envs.state
-                actions = self.learner.act(obs)
-                out = envs.step(actions)
-                self.replay.add(state, actions, out.reward, envs.state)
-                ep_noisy += out.reward
-                ep_true += out.true_reward
-                obs = out.obs
-                self.transitions += b
-                self._pending += b
-                if len(self.replay) >= max(cfg.warmup_transitions, 1):
-                    while self._pending >= cfg.update_every:
-                        s = self.learner.update(self.replay.sample(cfg.batch_size))
-                        losses.append((s.critic_loss, s.actor_loss, s.nature_loss))
-                        self._pending -= cfg.update_every
-                        self.updates += 1
-                else:
-                    self._pending %= cfg.update_every
-            self.episodes_done += b
-            noisy_sum += ep_noisy.sum(0)
-            true_sum += ep_true.sum(0)
-            curve.append((self.episodes_done, ep_noisy.mean().item(), ep_true.mean().item()))
-        wall = time.perf_counter() - start
-        n_episodes = rounds * b
-        mean_losses = np.mean(losses, axis=0) if losses else np.full(3, np.nan)
-        agent_true = (true_sum / n_episodes).tolist()
-        return TrainReport(
-            episodes=n_episodes, env_steps=n_episodes * self.game.episode_length,
-            updates=self.updates - updates_before, wall_s=wall,
-            env_steps_per_s=n_episodes * self.game.episode_length / wall,
-            updates_per_s=(self.updates - updates_before) / wall,
-            critic_loss=float(mean_losses[0]), actor_loss=float(mean_losses[1]), nature_loss=float(mean_losses[2]),
-            mean_reward=float((noisy_sum / n_episodes).mean()), mean_true_reward=float(np.mean(agent_true)),
-            agent_true_rewards=tuple(agent_true), curve=tuple(curve),
-        )  # fmt: skip
+        tally = _Tally(self.n_agents, self.device, time.perf_counter(), self.updates)
+        for _ in range(math.ceil(episodes / self.envs.batch_size)):
+            episode = Episode(self.envs, lambda obs, state: self.learner.act(obs))
+            for step in episode:
+                self.replay.add(step.state, step.actions, step.out.reward, step.next_state)
+                tally.losses += self._update_when_due(self.envs.batch_size)
+            self.episodes_done += self.envs.batch_size
+            tally.add(episode, self.episodes_done)
+        return tally.report(self.game.episode_length, self.updates)
+
+    def _update_when_due(self, new_transitions: int) -> list[tuple[float, float, float]]:
+        """Count transitions just stored; once past warm-up, one update per ``update_every`` of them.
+
+        Returns the (critic, actor, nature) losses of the updates made.
+        """
+        cfg = self.learner_config
+        self.transitions += new_transitions
+        self._pending += new_transitions
+        if len(self.replay) < max(cfg.warmup_transitions, 1):
+            self._pending %= cfg.update_every
+            return []
+        losses = []
+        while self._pending >= cfg.update_every:
+            s = self.learner.update(self.replay.sample(cfg.batch_size))
+            losses.append((s.critic_loss, s.actor_loss, s.nature_loss))
+            self._pending -= cfg.update_every
+            self.updates += 1
+        return losses
 
     def validate(
         self, episodes: int, rewards: str = "noisy", policy: str = "learned", seed: int | None = None
@@ -176,26 +159,23 @@ class Individual:
             seed = derive_seed(self.seed, "validate", self._validations)
             self._validations += 1
         games = FoodCollection(self.game, min(episodes, EVAL_BATCH), seed=seed, device=self.device, check=False)
-        rng = torch_generator(derive_seed(seed, "policy"), self.device)
-        out_rows: list[Tensor] = []
+        act = self._policy(policy, torch_generator(derive_seed(seed, "policy"), self.device))
+        rows: list[Tensor] = []
         done = 0
         while done < episodes:
-            obs = games.reset()
-            ep = torch.zeros(games.batch_size, self.n_agents, dtype=torch.float64, device=self.device)
-            for _ in range(self.game.episode_length):
-                if policy == "learned":
-                    actions = self.learner.act(obs, generator=rng)
-                elif policy == "scripted":
-                    actions = scripted_actions(games.state)
-                else:
-                    actions = uniform_actions(games.batch_size, self.n_agents, rng, self.device)
-                out = games.step(actions)
-                ep += out.reward if rewards == "noisy" else out.true_reward
-                obs = out.obs
+            episode = Episode(games, act, dtype=torch.float64).play()
             take = min(games.batch_size, episodes - done)
-            out_rows.append(ep[:take])
+            rows.append((episode.reward if rewards == "noisy" else episode.true_reward)[:take])
             done += take
-        return torch.cat(out_rows).cpu().numpy()
+        return torch.cat(rows).cpu().numpy()
+
+    def _policy(self, policy: str, rng: torch.Generator) -> Policy:
+        """The actions of ``policy`` (learned | scripted | random), drawing from ``rng``."""
+        if policy == "learned":
+            return lambda obs, state: self.learner.act(obs, generator=rng)
+        if policy == "scripted":
+            return lambda obs, state: scripted_actions(state)
+        return lambda obs, state: uniform_actions(state.agent_pos.shape[0], self.n_agents, rng, self.device)
 
     def checkpoint(self) -> dict[str, Any]:
         """Agents, optimisers, counters and generator states (replay is not saved: it refills in a few rounds)."""
@@ -219,6 +199,38 @@ class Individual:
         self.replay.generator.set_state(g["replay"])
         self.envs._world_rng.set_state(g["world"])
         self.envs._noise_rng.set_state(g["noise"])
+
+
+class _Tally:
+    """What a ``train`` call reports, summed as its rounds finish."""
+
+    def __init__(self, n_agents: int, device: torch.device, start: float, updates_before: int) -> None:
+        self.start, self.updates_before = start, updates_before
+        self.losses: list[tuple[float, float, float]] = []  # (critic, actor, nature) per update
+        self.reward = torch.zeros(n_agents, device=device)  # per agent, summed over episodes
+        self.true_reward = torch.zeros_like(self.reward)
+        self.episodes = 0
+        self.curve: list[tuple[int, float, float]] = []
+
+    def add(self, episode: Episode, episodes_done: int) -> None:
+        """One round of B games: its rewards [B, N] and a point on the curve."""
+        self.reward += episode.reward.sum(0)
+        self.true_reward += episode.true_reward.sum(0)
+        self.episodes += episode.reward.shape[0]
+        self.curve.append((episodes_done, episode.reward.mean().item(), episode.true_reward.mean().item()))
+
+    def report(self, episode_length: int, updates: int) -> TrainReport:
+        wall = time.perf_counter() - self.start
+        n, steps, n_updates = self.episodes, self.episodes * episode_length, updates - self.updates_before
+        mean_losses = np.mean(self.losses, axis=0) if self.losses else np.full(3, np.nan)
+        agent_true = (self.true_reward / n).tolist()
+        return TrainReport(
+            episodes=n, env_steps=steps, updates=n_updates, wall_s=wall, env_steps_per_s=steps / wall,
+            updates_per_s=n_updates / wall,
+            critic_loss=float(mean_losses[0]), actor_loss=float(mean_losses[1]), nature_loss=float(mean_losses[2]),
+            mean_reward=float((self.reward / n).mean()), mean_true_reward=float(np.mean(agent_true)),
+            agent_true_rewards=tuple(agent_true), curve=tuple(self.curve),
+        )  # fmt: skip
 
 
 def _check_weight(agent: int, key: str, value: object) -> None:

@@ -20,10 +20,8 @@ carries all its networks and targets.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import functools
 import platform
-import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,30 +35,6 @@ from edpc_ray.nets import build_networks, gumbel_softmax
 from edpc_ray.replay import Batch
 
 ROLES = ("policy", "critic", "nature")
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
-_allocator_tuned = False
-
-
-def keep_freed_memory() -> bool:
-    """Let glibc keep large freed blocks for reuse instead of unmapping them (process-wide, once).
-
-    The update allocates activations of tens to hundreds of MB; glibc serves blocks above its mmap threshold
-    (at most 32 MB by default) with fresh mmaps, so every one is page-faulted in again: ~1.3x on a whole
-    update at N = 12, batch 1024. Memory stays at the peak of an update instead of returning to the OS.
-    Returns whether the setting was applied (glibc only).
-    """
-    global _allocator_tuned
-    if _allocator_tuned or not sys.platform.startswith("linux"):
-        return _allocator_tuned
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        ok = libc.mallopt(_M_MMAP_THRESHOLD, 2**31 - 1) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1) == 1
-    except (OSError, AttributeError):
-        ok = False
-    _allocator_tuned = ok
-    return ok
-
-
 CPUINFO = Path("/proc/cpuinfo")
 NATIVE_BF16_FLAGS = ("avx512_bf16", "amx_bf16")  # either runs bf16 matmuls in hardware
 
@@ -149,26 +123,29 @@ def clip_grad_norm_per_agent(params: list[nn.Parameter], max_norm: float) -> Ten
 
 
 class AgentSetLearner(nn.Module):
-    """The networks of an agent set (online and target) and their optimisers."""
+    """The networks of an agent set (online and target) and their optimisers.
+
+    ``generator`` (on ``device``) draws the actions and the update's Gumbel noise; ``init_generator`` (CPU) draws
+    the initial weights, once, here.
+    """
 
     def __init__(
-        self, config: LearnerConfig, n_agents: int, n_foods: int, generator: torch.Generator, device: torch.device
-    ) -> None:
+        self, config: LearnerConfig, n_agents: int, n_foods: int, generator: torch.Generator, device: torch.device,
+        *, init_generator: torch.Generator,
+    ) -> None:  # fmt: skip
         super().__init__()
         self.config, self.n_agents, self.n_foods = config, n_agents, n_foods
         self.generator, self.device = generator, device
         self.dtype = resolve_dtype(config.dtype, device)  # what the update's autocast runs in
         self.policy, self.critic, nature = build_networks(
             config.attention, n_agents, n_agents, n_foods, config.hidden,
-            food_relations=config.food_relations, entity_embed=config.entity_embed,
+            food_relations=config.food_relations, entity_embed=config.entity_embed, generator=init_generator,
         )  # fmt: skip
         self.nature = nature if config.nature else None
         self.policy_target, self.critic_target, self.nature_target = (
             _frozen_copy(m) if m is not None else None for m in (self.policy, self.critic, self.nature)
         )
         self.to(device)
-        if device.type == "cpu":
-            keep_freed_memory()
         self.owner_agents = torch.arange(n_agents, device=device)
         self.optimizers = {
             "policy": make_adam(self.policy.parameters(), config.lr_actor),

@@ -39,13 +39,18 @@ BMM_MIN_AGENTS = 8  # eq. 13-15 over N agents: broadcast below, bmm from here (m
 
 
 class StackedLinear(nn.Module):
-    """O independent linear layers: weight [O, in, out], bias [O, out]; each slice initialised like nn.Linear."""
+    """O independent linear layers: weight [O, in, out], bias [O, out]; each slice initialised like nn.Linear.
 
-    def __init__(self, owners: int, in_features: int, out_features: int) -> None:
+    The initial weights (then the biases) are drawn from ``generator``, a CPU generator: every network of this
+    module takes one and passes it down, drawing in construction order, so no weight depends on global RNG state.
+    """
+
+    def __init__(self, owners: int, in_features: int, out_features: int, *, generator: torch.Generator) -> None:
         super().__init__()
         bound = 1.0 / math.sqrt(in_features)
-        self.weight = nn.Parameter(torch.empty(owners, in_features, out_features).uniform_(-bound, bound))
-        self.bias = nn.Parameter(torch.empty(owners, out_features).uniform_(-bound, bound))
+        weight = torch.empty(owners, in_features, out_features).uniform_(-bound, bound, generator=generator)
+        self.weight = nn.Parameter(weight)
+        self.bias = nn.Parameter(torch.empty(owners, out_features).uniform_(-bound, bound, generator=generator))
 
     def forward(self, x: Tensor) -> Tensor:
         """x [O, M, in] -> [O, M, out], or [O, ..., in] of any middle shape."""
@@ -129,14 +134,16 @@ class EntityAttention(nn.Module):
     softmax), context = relu(W_v [sum_e alpha_he x_e]_h): attention computed in the F-dim feature space.
     """
 
-    def __init__(self, owners: int, hidden: int, features: int, heads: int, embed: int = 0) -> None:
+    def __init__(
+        self, owners: int, hidden: int, features: int, heads: int, embed: int = 0, *, generator: torch.Generator
+    ) -> None:
         super().__init__()
         self.heads = heads
         # embed > 0: keys and values are relu(W_e x + b_e) of width embed (EPC's entity embedding) instead of x
-        self.embed = StackedLinear(owners, features, embed) if embed else None
+        self.embed = StackedLinear(owners, features, embed, generator=generator) if embed else None
         self.features = embed or features  # the width attention runs in
-        self.query = StackedLinear(owners, hidden, heads * self.features)
-        self.value = StackedLinear(owners, heads * self.features, hidden)
+        self.query = StackedLinear(owners, hidden, heads * self.features, generator=generator)
+        self.value = StackedLinear(owners, heads * self.features, hidden, generator=generator)
 
     def keys(self, entities: Tensor) -> Tensor:
         """[S, E, F] (shared) or [O, S, E, F] -> what attention scores and pools: the features themselves, or
@@ -173,13 +180,14 @@ class ObsEncoder(nn.Module):
 
     def __init__(
         self, owners: int, hidden: int, heads: int, extra: int = 0, food_features: int = FOOD_FEATURES,
-        entity_embed: int = 0,
+        entity_embed: int = 0, *, generator: torch.Generator,
     ) -> None:  # fmt: skip
         super().__init__()
-        self.self_embed = StackedLinear(owners, SELF_DIM + extra, hidden)
-        self.food_attention = EntityAttention(owners, hidden, food_features, heads, entity_embed)
-        self.other_attention = EntityAttention(owners, hidden, OTHER_FEATURES, heads, entity_embed)
-        self.out = StackedLinear(owners, 3 * hidden, hidden)
+        self.self_embed = StackedLinear(owners, SELF_DIM + extra, hidden, generator=generator)
+        self.food_attention = EntityAttention(owners, hidden, food_features, heads, entity_embed, generator=generator)
+        self.other_attention = EntityAttention(owners, hidden, OTHER_FEATURES, heads, entity_embed,
+                                               generator=generator)  # fmt: skip
+        self.out = StackedLinear(owners, 3 * hidden, hidden, generator=generator)
 
     def forward(self, self_in: Tensor, foods: Tensor, others: Tensor) -> Tensor:
         """Each owner its own input: self_in [O, *S, 4 + extra], foods [O, *S, L, 3], others [O, *S, N-1, 5]."""
@@ -221,13 +229,13 @@ class AttentionPolicy(nn.Module):
 
     def __init__(
         self, owners: int, hidden: int = 64, heads: int = DEFAULT_HEADS, food_relations: bool = False,
-        entity_embed: int = 0,
+        entity_embed: int = 0, *, generator: torch.Generator,
     ) -> None:  # fmt: skip
         super().__init__()
         self.food_relations = food_relations
         self.encoder = ObsEncoder(owners, hidden, heads, food_features=_food_features(food_relations),
-                                  entity_embed=entity_embed)  # fmt: skip
-        self.head = StackedLinear(owners, hidden, N_ACTIONS)
+                                  entity_embed=entity_embed, generator=generator)  # fmt: skip
+        self.head = StackedLinear(owners, hidden, N_ACTIONS, generator=generator)
 
     def forward(self, obs: EntityObs, owner_agents: Tensor) -> Tensor:
         """obs with leading [M, N] -> logits [O, M, 5] of owner o acting as agent owner_agents[o]."""
@@ -245,17 +253,18 @@ class AttentionCritic(nn.Module):
 
     def __init__(
         self, owners: int, hidden: int = 64, heads: int = DEFAULT_HEADS, food_relations: bool = False,
-        entity_embed: int = 0,
+        entity_embed: int = 0, *, generator: torch.Generator,
     ) -> None:  # fmt: skip
         super().__init__()
         self.food_relations = food_relations
         self.encoder = ObsEncoder(owners, hidden, heads, extra=N_ACTIONS, food_features=_food_features(food_relations),
-                                  entity_embed=entity_embed)  # fmt: skip
-        self.w_h = StackedLinear(owners, hidden, hidden)
-        self.w_l = StackedLinear(owners, hidden, hidden)
-        self.f1 = StackedLinear(owners, hidden, hidden)
-        self.f2a = StackedLinear(owners, 2 * hidden, hidden)
-        self.f2b = StackedLinear(owners, hidden, 1)
+                                  entity_embed=entity_embed, generator=generator)  # fmt: skip
+
+        def layer(in_features: int, out_features: int) -> StackedLinear:
+            return StackedLinear(owners, in_features, out_features, generator=generator)
+
+        self.w_h, self.w_l, self.f1 = layer(hidden, hidden), layer(hidden, hidden), layer(hidden, hidden)
+        self.f2a, self.f2b = layer(2 * hidden, hidden), layer(hidden, 1)
 
     def forward(
         self, obs: EntityObs, actions: Tensor, owner_agents: Tensor, own_actions: Tensor | None = None
@@ -308,10 +317,11 @@ class AttentionCritic(nn.Module):
 class MLPPolicy(nn.Module):
     """MADDPG's policy over the flat observation; its input size fixes N and L."""
 
-    def __init__(self, owners: int, obs_dim: int, hidden: int = 64) -> None:
+    def __init__(self, owners: int, obs_dim: int, hidden: int = 64, *, generator: torch.Generator) -> None:
         super().__init__()
-        self.l1, self.l2 = StackedLinear(owners, obs_dim, hidden), StackedLinear(owners, hidden, hidden)
-        self.l3 = StackedLinear(owners, hidden, N_ACTIONS)
+        self.l1 = StackedLinear(owners, obs_dim, hidden, generator=generator)
+        self.l2 = StackedLinear(owners, hidden, hidden, generator=generator)
+        self.l3 = StackedLinear(owners, hidden, N_ACTIONS, generator=generator)
 
     def forward(self, obs: EntityObs, owner_agents: Tensor) -> Tensor:
         """obs with leading [M, N] -> logits [O, M, 5]."""
@@ -322,11 +332,14 @@ class MLPPolicy(nn.Module):
 class MLPCritic(nn.Module):
     """MADDPG's centralised critic over the concatenation of all observations and actions (fixed N)."""
 
-    def __init__(self, owners: int, n_agents: int, obs_dim: int, hidden: int = 64) -> None:
+    def __init__(
+        self, owners: int, n_agents: int, obs_dim: int, hidden: int = 64, *, generator: torch.Generator
+    ) -> None:
         super().__init__()
         self.obs_dim = obs_dim
-        self.l1 = StackedLinear(owners, n_agents * (obs_dim + N_ACTIONS), hidden)
-        self.l2, self.l3 = StackedLinear(owners, hidden, hidden), StackedLinear(owners, hidden, 1)
+        self.l1 = StackedLinear(owners, n_agents * (obs_dim + N_ACTIONS), hidden, generator=generator)
+        self.l2 = StackedLinear(owners, hidden, hidden, generator=generator)
+        self.l3 = StackedLinear(owners, hidden, 1, generator=generator)
 
     def forward(
         self, obs: EntityObs, actions: Tensor, owner_agents: Tensor, own_actions: Tensor | None = None
@@ -345,22 +358,24 @@ class MLPCritic(nn.Module):
 
 def build_networks(
     attention: bool, owners: int, n_agents: int, n_foods: int, hidden: int, heads: int = DEFAULT_HEADS,
-    food_relations: bool = False, entity_embed: int = 0,
+    food_relations: bool = False, entity_embed: int = 0, *, generator: torch.Generator,
 ) -> tuple[nn.Module, nn.Module, nn.Module]:  # fmt: skip
-    """(policy, critic, nature) for one agent set; nature has the critic's architecture (eq. 12)."""
+    """(policy, critic, nature) for one agent set, initialised from ``generator`` in that order; nature has the
+    critic's architecture (eq. 12)."""
     if attention:
+        options = {"food_relations": food_relations, "entity_embed": entity_embed, "generator": generator}
         return (
-            AttentionPolicy(owners, hidden, heads, food_relations, entity_embed),
-            AttentionCritic(owners, hidden, heads, food_relations, entity_embed),
-            AttentionCritic(owners, hidden, heads, food_relations, entity_embed),
+            AttentionPolicy(owners, hidden, heads, **options),
+            AttentionCritic(owners, hidden, heads, **options),
+            AttentionCritic(owners, hidden, heads, **options),
         )
     from edpc_ray.envs.food_collection import flat_obs_dim
 
     obs_dim = flat_obs_dim(n_agents, n_foods)
     return (
-        MLPPolicy(owners, obs_dim, hidden),
-        MLPCritic(owners, n_agents, obs_dim, hidden),
-        MLPCritic(owners, n_agents, obs_dim, hidden),
+        MLPPolicy(owners, obs_dim, hidden, generator=generator),
+        MLPCritic(owners, n_agents, obs_dim, hidden, generator=generator),
+        MLPCritic(owners, n_agents, obs_dim, hidden, generator=generator),
     )
 
 

@@ -129,8 +129,8 @@ class AgentSetPolicy:
         self.variant, hidden = network_of(agents)
         players = fit_to_game(agents, n_agents, n_foods)
         self.network = build_networks(self.variant in ("a_maddpg", "ra_maddpg"), n_agents, n_agents, self.n_foods,
-                                      hidden)[0]  # fmt: skip
-        with torch.no_grad():
+                                      hidden, generator=torch.Generator())[0]  # fmt: skip
+        with torch.no_grad():  # every initial weight is replaced by the players'
             for name, p in self.network.named_parameters():
                 p.copy_(torch.stack([a[f"policy/{name}"] for a in players]))
         self.network.requires_grad_(False)

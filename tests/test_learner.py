@@ -28,11 +28,11 @@ CriticStep = Callable[[Batch, torch.Tensor], tuple[float, float]]
 
 
 def _learner(**overrides: object) -> AgentSetLearner:
-    torch.manual_seed(0)
     # fp32 unless a test asks: the exact-math checks compare against fp32 references (dtype="auto" is bf16 on
     # CPUs with avx512_bf16/AMX)
     config = LearnerConfig(**{"hidden": 16, "batch_size": SAMPLES, "dtype": "float32", **overrides})
-    return AgentSetLearner(config, N_AGENTS, N_FOODS, torch.Generator().manual_seed(1), torch.device("cpu"))
+    return AgentSetLearner(config, N_AGENTS, N_FOODS, torch.Generator().manual_seed(1), torch.device("cpu"),
+                           init_generator=torch.Generator().manual_seed(0))  # fmt: skip
 
 
 def _batch(samples: int = SAMPLES, seed: int = 0) -> Batch:
@@ -147,7 +147,8 @@ def _recording(critic_step: CriticStep, seen: list[torch.Tensor]) -> CriticStep:
 
 
 def test_polyak_tau_zero_and_one() -> None:
-    online, target = StackedLinear(2, 3, 4), StackedLinear(2, 3, 4)
+    g = torch.Generator().manual_seed(0)
+    online, target = StackedLinear(2, 3, 4, generator=g), StackedLinear(2, 3, 4, generator=g)
     before = _params(target)
     polyak_update(online, target, 0.0)
     assert _same(_params(target), before)
@@ -167,10 +168,10 @@ def test_targets_trail_online_networks_after_an_update() -> None:
 def test_per_agent_gradient_clipping() -> None:
     """Agent k's norm over slice k of every gradient is clipped to max_norm (as clip_grad_norm_ on agent k's
     networks alone); agents below max_norm keep their gradients exactly."""
-    module = nn.Sequential(StackedLinear(3, 4, 5), StackedLinear(3, 5, 2))
-    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    module = nn.Sequential(StackedLinear(3, 4, 5, generator=g), StackedLinear(3, 5, 2, generator=g))
     for p in module.parameters():
-        p.grad = torch.randn_like(p) * torch.tensor([10.0, 0.01, 1.0]).view(-1, *([1] * (p.dim() - 1)))
+        p.grad = torch.randn(p.shape, generator=g) * torch.tensor([10.0, 0.01, 1.0]).view(-1, *([1] * (p.dim() - 1)))
     before = [p.grad.clone() for p in module.parameters()]
     expected = []
     for k in range(3):

@@ -43,17 +43,22 @@ def _grads(module: nn.Module) -> dict[str, Tensor]:
     return {n: (p.grad if p.grad is not None else torch.zeros_like(p)) for n, p in module.named_parameters()}
 
 
+def _init(seed: int = 3) -> torch.Generator:
+    """The generator a network's initial weights are drawn from."""
+    return torch.Generator().manual_seed(seed)
+
+
 def _networks(kind: str, owners: int = N_AGENTS) -> nn.Module:
-    torch.manual_seed(3)
     obs_dim = flat_obs_dim(N_AGENTS, N_FOODS)
+    rich = {"food_relations": True, "entity_embed": 8, "generator": _init()}
     return {
-        "attention_policy": lambda: AttentionPolicy(owners, HIDDEN, HEADS),
-        "attention_critic": lambda: AttentionCritic(owners, HIDDEN, HEADS),
+        "attention_policy": lambda: AttentionPolicy(owners, HIDDEN, HEADS, generator=_init()),
+        "attention_critic": lambda: AttentionCritic(owners, HIDDEN, HEADS, generator=_init()),
         # food relation features and an entity embedding before attention (LearnerConfig options)
-        "rich_policy": lambda: AttentionPolicy(owners, HIDDEN, HEADS, food_relations=True, entity_embed=8),
-        "rich_critic": lambda: AttentionCritic(owners, HIDDEN, HEADS, food_relations=True, entity_embed=8),
-        "mlp_policy": lambda: MLPPolicy(owners, obs_dim, HIDDEN),
-        "mlp_critic": lambda: MLPCritic(owners, N_AGENTS, obs_dim, HIDDEN),
+        "rich_policy": lambda: AttentionPolicy(owners, HIDDEN, HEADS, **rich),
+        "rich_critic": lambda: AttentionCritic(owners, HIDDEN, HEADS, **rich),
+        "mlp_policy": lambda: MLPPolicy(owners, obs_dim, HIDDEN, generator=_init()),
+        "mlp_critic": lambda: MLPCritic(owners, N_AGENTS, obs_dim, HIDDEN, generator=_init()),
     }[kind]()
 
 
@@ -75,7 +80,7 @@ def test_stacked_equals_each_agent_alone(kind: str, own_path: bool) -> None:
         pytest.skip("policies have no own_actions path")
     stacked = _networks(kind)
     owners = torch.arange(N_AGENTS)
-    weights = torch.randn(N_AGENTS, SAMPLES, *(() if "critic" in kind else (5,)))
+    weights = torch.randn(N_AGENTS, SAMPLES, *(() if "critic" in kind else (5,)), generator=_init(4))
     own = _actions((N_AGENTS, SAMPLES), seed=5).requires_grad_() if own_path else None
     out = _run(stacked, owners, own)
     (out * weights).sum().backward()
@@ -121,8 +126,8 @@ def test_own_actions_path_equals_swapping_the_action() -> None:
 
 
 def test_shared_linear_equals_per_owner_linear() -> None:
-    layer = StackedLinear(3, 7, 5)
-    x = torch.randn(4, 2, 7)
+    layer = StackedLinear(3, 7, 5, generator=_init())
+    x = torch.randn(4, 2, 7, generator=_init(4))
     expected = torch.stack([x @ layer.weight[o] + layer.bias[o] for o in range(3)])
     torch.testing.assert_close(layer.shared(x), expected)
     torch.testing.assert_close(layer(x.expand(3, 4, 2, 7)), expected)
@@ -184,7 +189,7 @@ def test_attention_critic_matches_eqs_12_to_15() -> None:
 @pytest.mark.parametrize("n_agents", [2, 9])  # both sides of BMM_MIN_AGENTS
 def test_attention_critic_any_agent_count(n_agents: int) -> None:
     """One critic (no N-dependent weight) on games of different N; owner o may act as any agent."""
-    critic = AttentionCritic(3, HIDDEN, HEADS)
+    critic = AttentionCritic(3, HIDDEN, HEADS, generator=_init())
     obs, actions = _obs(n_agents, 5), _actions((SAMPLES, n_agents))
     owner_agents = torch.tensor([1, 0, 1])
     q = critic(obs, actions, owner_agents)
@@ -213,8 +218,8 @@ def test_food_relation_features() -> None:
 @pytest.mark.parametrize("n_agents", [1, 2, 6])
 def test_rich_networks_any_agent_count(n_agents: int) -> None:
     """With food relations and entity embeddings the networks still have no weight that depends on N or L."""
-    critic = AttentionCritic(3, HIDDEN, HEADS, food_relations=True, entity_embed=8)
-    policy = AttentionPolicy(3, HIDDEN, HEADS, food_relations=True, entity_embed=8)
+    critic = AttentionCritic(3, HIDDEN, HEADS, food_relations=True, entity_embed=8, generator=_init())
+    policy = AttentionPolicy(3, HIDDEN, HEADS, food_relations=True, entity_embed=8, generator=_init())
     obs, actions = _obs(n_agents, 5), _actions((SAMPLES, n_agents))
     owner_agents = torch.tensor([0, 0, 0]) if n_agents == 1 else torch.tensor([1, 0, 1])
     q, logits = critic(obs, actions, owner_agents), policy(obs, owner_agents)
@@ -226,7 +231,10 @@ def test_rich_networks_any_agent_count(n_agents: int) -> None:
 
 
 def test_single_agent_game_has_no_other_context() -> None:
-    critic, policy = AttentionCritic(1, HIDDEN, HEADS), AttentionPolicy(1, HIDDEN, HEADS)
+    critic, policy = (
+        AttentionCritic(1, HIDDEN, HEADS, generator=_init()),
+        AttentionPolicy(1, HIDDEN, HEADS, generator=_init()),
+    )
     obs = _obs(1, 2)
     assert critic(obs, _actions((SAMPLES, 1)), torch.tensor([0])).shape == (1, SAMPLES)
     assert policy(obs, torch.tensor([0])).shape == (1, SAMPLES, 5)

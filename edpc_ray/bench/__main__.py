@@ -6,6 +6,7 @@ import importlib
 import sys
 
 from edpc_ray.bench import SUBCOMMANDS
+from edpc_ray.process import prepare_process
 
 USAGE = f"usage: python -m edpc_ray.bench {{{'|'.join(SUBCOMMANDS)}}} [args]  (each takes --help)"
 
@@ -19,6 +20,7 @@ def main(argv: list[str] | None = None) -> int:
     if name not in SUBCOMMANDS:
         print(f"unknown benchmark {name!r}; choose one of {list(SUBCOMMANDS)}\n{USAGE}", file=sys.stderr)
         return 2
+    prepare_process("cpu")  # the benches time CPU updates with the allocator the actors run with
     module_name = f"edpc_ray.bench.{name}"
     try:
         module = importlib.import_module(module_name)

@@ -153,8 +153,8 @@ def measure(
     in the load of a shared machine hits all of them alike rather than whichever happened to run then.
     """
     batch = synthetic_batch(n_agents, n_agents, batch_size)
-    learners = [AgentSetLearner(c, n_agents, n_agents, torch.Generator().manual_seed(0), torch.device("cpu"))
-                for c in configs]  # fmt: skip
+    learners = [AgentSetLearner(c, n_agents, n_agents, torch.Generator().manual_seed(0), torch.device("cpu"),
+                                init_generator=torch.Generator().manual_seed(1)) for c in configs]  # fmt: skip
     steps: list[Callable[[], None]] = [lambda x=x: x.update(batch) for x in learners]
     if loop:
         reference = PerAgentLoop(learners[0])
