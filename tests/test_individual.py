@@ -78,7 +78,7 @@ def test_agents_keep_their_behaviour_in_a_larger_set() -> None:
         assert moved.keys() == agents[k].keys()
         assert all(torch.equal(moved[key], agents[k][key]) for key in moved)
 
-    obs, actions = _obs(3), torch.softmax(torch.randn(16, 3, 5), -1)
+    obs, actions = _obs(3), torch.softmax(torch.randn(16, 3, 5, generator=torch.Generator().manual_seed(1)), -1)
     as_agent = torch.tensor(order)  # owner o of the large set acts as agent order[o] of the 3-agent game
     with torch.no_grad():
         logits_small = small.learner.policy(obs, torch.arange(3))

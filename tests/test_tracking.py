@@ -1,23 +1,31 @@
 """MLflow runs that read at a glance: the experiment kind, params as they applied, sweeps as parent and child
-runs, a report scoped to one sweep, fixed plot colours. A sqlite store, no Ray."""
+runs, a report scoped to one sweep, fixed plot colours; where the store is (tracking-URI resolution, the sqlite
+lock, the server health check). A sqlite store, no Ray."""
 
 from __future__ import annotations
+
+import http.server
+import threading
 
 import pytest
 from mlflow.tracking import MlflowClient
 
+from edpc_ray.config import ConfigError
 from edpc_ray.evaluate import algorithm_colour
 from edpc_ray.tracking import (
     EXPERIMENT_KIND,
     UNUSED,
+    check_tracking_server,
     find_sweep_run,
     finish_run,
     finished_runs,
+    resolve_tracking_uri,
     run_params,
     start_run,
     start_sweep_run,
     ui_link,
 )
+from edpc_ray.tracking.uri import local_store, sqlite_lock
 from tests.conftest import SMOKE, smoke_config
 
 
@@ -106,3 +114,85 @@ def test_an_algorithm_keeps_its_colour_whatever_else_is_plotted(others):
 def test_no_ui_link_without_a_server(tmp_path):
     config = smoke_config(tmp_path)
     assert ui_link(config.tracking_uri, start_run(config, config.tracking_uri, "x")) is None
+
+
+@pytest.mark.parametrize(
+    ("config_uri", "env_uri", "expected"),
+    [
+        ("", None, "sqlite:///{cwd}/mlflow.db"),  # neither: a store in the working directory
+        ("", "sqlite:///env/m.db", "sqlite:///{cwd}/env/m.db"),  # the variable, made absolute
+        ("sqlite:///cfg.db", "sqlite:///env/m.db", "sqlite:///{cwd}/cfg.db"),  # the config wins
+        ("sqlite:////abs/m.db", None, "sqlite:////abs/m.db"),  # absolute: as given
+        ("store/dir", None, "sqlite:///{cwd}/store/dir/mlflow.db"),  # a folder: the db inside it
+        ("http://host:5000", "sqlite:///env/m.db", "http://host:5000"),  # a server: as given
+        ("", "https://mlflow.example:443/", "https://mlflow.example:443/"),
+    ],
+    ids=["default", "env", "config_over_env", "absolute", "folder", "http", "env_https"],
+)
+def test_resolve_tracking_uri(config_uri, env_uri, expected, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    if env_uri is None:
+        monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    else:
+        monkeypatch.setenv("MLFLOW_TRACKING_URI", env_uri)
+    assert resolve_tracking_uri(config_uri) == expected.format(cwd=tmp_path.resolve())
+
+
+def test_a_resolved_uri_resolves_to_itself(tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.chdir(tmp_path)
+    uri = resolve_tracking_uri("sqlite:///a/../b.db")
+    assert uri == f"sqlite:///{tmp_path.resolve() / 'b.db'}" and uri.startswith("sqlite:////")
+    monkeypatch.chdir(tmp_path.parent)  # the driver resolves once; actors elsewhere get the same store
+    assert resolve_tracking_uri(uri) == uri
+
+
+def test_local_store_and_its_lock(tmp_path):
+    db = tmp_path / "new" / "mlflow.db"
+    assert local_store(f"sqlite:///{db}") == db.parent and local_store("http://host:5000") is None
+    with sqlite_lock(f"sqlite:///{db}"):
+        assert (db.parent / "mlflow.db.lock").exists() and not db.exists()
+    with sqlite_lock("http://host:5000"):  # no file for a server
+        pass
+    assert sorted(p.name for p in db.parent.iterdir()) == ["mlflow.db.lock"]
+
+
+def test_finishing_a_run_never_creates_a_store(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no MLflow store"):
+        finish_run(f"sqlite:///{tmp_path / 'none.db'}", "abc", "FAILED")
+    assert list(tmp_path.iterdir()) == []
+
+
+class _Health(http.server.BaseHTTPRequestHandler):
+    status = 200
+
+    def do_GET(self) -> None:  # http.server calls it by this name
+        self.send_response(self.status if self.path == "/health" else 404)
+        self.end_headers()
+        self.wfile.write(b"OK")
+
+    def log_message(self, *args: object) -> None:
+        pass
+
+
+@pytest.mark.parametrize(("status", "passes"), [(200, True), (401, True), (403, True), (500, False), (404, False)])
+def test_tracking_server_health_check(status, passes):
+    handler = type("Handler", (_Health,), {"status": status})
+    with http.server.HTTPServer(("127.0.0.1", 0), handler) as server:
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        uri = f"http://127.0.0.1:{server.server_address[1]}/"
+        try:
+            if passes:
+                check_tracking_server(uri)  # 401/403: an authenticating proxy answered, the server is there
+            else:
+                with pytest.raises(ConfigError, match=rf"{uri} answered /health with HTTP {status}"):
+                    check_tracking_server(uri)
+        finally:
+            server.shutdown()
+            thread.join()
+
+
+def test_stores_without_a_server_are_not_checked():
+    for uri in ("sqlite:////nowhere/mlflow.db", "databricks", "file:///tmp/x"):
+        check_tracking_server(uri, timeout_s=0.01)
