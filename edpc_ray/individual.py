@@ -109,11 +109,11 @@ class Individual:
         tally = _Tally(self.n_agents, self.device, time.perf_counter(), self.updates)
         for _ in range(math.ceil(episodes / self.envs.batch_size)):
             episode = Episode(self.envs, lambda obs, state: self.learner.act(obs))
-            for step in episode:
+            for step in episode:  # collect B transitions, then learn from the replay when an update is due
                 self.replay.add(step.state, step.actions, step.out.reward, step.next_state)
                 tally.losses += self._update_when_due(self.envs.batch_size)
             self.episodes_done += self.envs.batch_size
-            tally.add(episode, self.episodes_done)
+            tally.add(episode, self.episodes_done)  # a point of the learning curve per round
         return tally.report(self.game.episode_length, self.updates)
 
     def _update_when_due(self, new_transitions: int) -> list[tuple[float, float, float]]:
