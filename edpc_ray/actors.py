@@ -1,13 +1,16 @@
-"""Thin Ray shells: ``IndividualActor`` wraps an ``Individual``; ``EDPCController`` runs ``controller.Controller``.
+"""Thin Ray shells: ``IndividualActor`` is a ``population.Member`` as an actor, ``RayPopulation`` drives K of
+them as one ``population.Population``, ``EDPCController`` runs ``controller.Controller`` over them.
 
-Weights cross the object store as per-agent dicts of numpy arrays (zero-copy reads; copied before use), sent
-from the parent's actor to the child's actor: the controller only passes object references along.
+Every ``RayPopulation`` call sends its K remote calls first and then waits once, so the individuals train,
+validate and test in parallel. Weights cross the object store as per-agent dicts of numpy arrays (zero-copy
+reads; copied before use), sent from the parent's actor to the child's actor: the controller passes references.
 """
 
 from __future__ import annotations
 
+import math
 import os
-import re
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -15,121 +18,103 @@ import ray
 import torch
 
 from edpc_ray.config import RunConfig, config_from_dict
-from edpc_ray.individual import AgentWeights, Individual, TrainReport
+from edpc_ray.controller import Controller, RunSummary
+from edpc_ray.individual import TrainReport
+from edpc_ray.population import Member, NumpyAgent, Origin
 from edpc_ray.storage import Storage
 
-NumpyAgent = dict[str, np.ndarray]
-LATEST = "latest.pt"
-STAGE_CHECKPOINT = re.compile(r"stage_(\d+)(_start)?\.pt")
+
+def cpu_share(config: RunConfig, total_cpus: float, reserved: float = 0.0) -> float:
+    """Ray CPUs per individual, the one formula: ``individual.num_cpus``, else (0 = auto) an equal split of the
+    cluster's ``total_cpus`` less ``reserved`` (a sweep trial's own bundle), rounded down to 0.01 and at most 1;
+    1 on a cluster with no CPU yet (a 0-CPU head whose autoscaler adds nodes for the pending actors)."""
+    if config.individual.num_cpus > 0:
+        return config.individual.num_cpus
+    if total_cpus <= 0:
+        return 1.0
+    return math.floor(min(1.0, (total_cpus - reserved) / config.evolution.population_size) * 100) / 100
 
 
-def to_numpy(agent: AgentWeights) -> NumpyAgent:
-    return {k: v.numpy() for k, v in agent.items()}
-
-
-def from_numpy(agent: NumpyAgent) -> AgentWeights:
-    return {k: torch.from_numpy(np.array(v, copy=True)) for k, v in agent.items()}
-
-
-def stage_checkpoints(storage: Storage) -> list[str]:
-    """``stage_<s>.pt`` and ``stage_<s>_start.pt`` in ``storage``, newest first (end of s, start of s, end of s-1)."""
-    found = {name: m for name in storage.names() if (m := STAGE_CHECKPOINT.fullmatch(name))}
-    return sorted(found, key=lambda name: (int(found[name][1]), found[name][2] is None), reverse=True)
-
-
-def load_latest(storage: Storage) -> dict[str, Any] | None:
-    """The checkpoint an individual (re)starts from: ``latest.pt``, else the newest stage checkpoint that loads.
-
-    An unreadable ``latest.pt`` (truncated by a full disk or a copy cut short) must not keep the actor from
-    starting while a stage checkpoint is intact: ``--resume`` loads its stage checkpoint next, and a restart
-    mid-stage continues from the start of the stage rather than dying. The fallback is printed, naming both files.
-    Returns None when there is no ``latest.pt`` (a new individual).
-    """
-    if not storage.exists(LATEST):
-        return None
-    try:
-        return storage.load_torch(LATEST)
-    except Exception as err:  # torch.load: RuntimeError (zip), EOFError, UnpicklingError, ...; a named error later
-        problem = f"{storage.uri}/{LATEST} is unreadable ({type(err).__name__}: {err})"
-    for name in stage_checkpoints(storage):
-        try:
-            ckpt = storage.load_torch(name)
-        except Exception as err:
-            print(f"[edpc] warning: {storage.uri}/{name} is unreadable too ({type(err).__name__})", flush=True)
-            continue
-        print(f"[edpc] warning: {problem}; restored from {storage.uri}/{name} instead", flush=True)
-        return ckpt
-    raise RuntimeError(f"{problem}, and no stage checkpoint in {storage.uri} loads either")
+def individual_cpus(config: RunConfig) -> float:
+    """``cpu_share`` on the cluster this process is attached to."""
+    return cpu_share(config, ray.cluster_resources().get("CPU", 0.0))
 
 
 @ray.remote(max_restarts=-1, max_task_retries=-1)
-class IndividualActor:
+class IndividualActor(Member):
     """One individual. After a crash Ray restarts it; ``__init__`` restores from the latest checkpoint."""
 
     def __init__(self, config: dict[str, Any], storage_uri: str, index: int) -> None:
-        self.config: RunConfig = config_from_dict(config)
-        torch.set_num_threads(self.config.individual.torch_threads)
-        self.storage = Storage(storage_uri).child(f"individual_{index}")
-        self.index = index
-        self.individual: Individual | None = None
-        if (ckpt := load_latest(self.storage)) is not None:
-            self._restore(ckpt)
-
-    def _restore(self, ckpt: dict[str, Any]) -> None:
-        self.individual = self._make(ckpt["n_agents"], ckpt["seed"])
-        self.individual.restore(ckpt["state"])
-
-    def _make(self, n_agents: int, seed: int) -> Individual:
-        c = self.config
-        return Individual(c.env.with_agents(n_agents), c.learner, c.individual, seed)
+        run_config = config_from_dict(config)
+        torch.set_num_threads(run_config.individual.torch_threads)
+        super().__init__(run_config, storage_uri, index)
 
     def node(self) -> tuple[str, int]:
         return ray.get_runtime_context().get_node_id(), os.getpid()
 
-    def start_stage(self, stage: int, n_agents: int, seed: int, *agents: NumpyAgent) -> int:
-        """A new individual of n_agents for this stage, from shipped agents (stage 1: fresh weights).
 
-        The set as it starts the stage is kept as ``stage_<s>_start.pt``: the lineage can be audited against it.
-        """
-        self.individual = self._make(n_agents, seed)
-        if agents:
-            self.individual.load_agents([from_numpy(a) for a in agents])
-        self.checkpoint(f"stage_{stage}_start.pt")
-        self.checkpoint()
-        return n_agents
+class RayPopulation:
+    """K ``IndividualActor`` handles as one ``Population``: each call is K remote calls, then one ``ray.get``."""
 
-    def train(self, episodes: int) -> TrainReport:
-        report = self.individual.train(episodes)
-        self.checkpoint()  # a crash from here on loses at most the next chunk
-        return report
+    def __init__(self, handles: list[Any]) -> None:
+        self.handles = handles
 
-    def validate(self, episodes: int, rewards: str, seed: int | None = None, policy: str = "learned") -> np.ndarray:
-        return self.individual.validate(episodes, rewards=rewards, policy=policy, seed=seed)
+    @classmethod
+    def start(cls, config: RunConfig, storage_uri: str, prefix: str) -> RayPopulation:
+        """K new actors (or, named ``<prefix>/individual_<k>``, found by an operator or a test: ray.get_actor)."""
+        k = config.evolution.population_size
+        options: dict[str, Any] = {"num_cpus": individual_cpus(config)}
+        if config.individual.device.startswith("cuda"):
+            options["num_gpus"] = 1.0 / k
+        tree = config.to_dict()
+        return cls([
+            IndividualActor.options(name=f"{prefix}/individual_{i}", **options).remote(tree, storage_uri, i)
+            for i in range(k)
+        ])  # fmt: skip
 
-    def episode_rewards(
-        self, episodes: int, rewards: str, seed: int | None = None, policy: str = "learned"
-    ) -> np.ndarray:
-        return self.individual.episode_rewards(episodes, rewards=rewards, policy=policy, seed=seed)
+    def __len__(self) -> int:
+        return len(self.handles)
 
-    def weights_finite(self) -> bool:
-        return self.individual.weights_finite()
+    def nodes(self) -> list[tuple[str, int]]:
+        return ray.get([a.node.remote() for a in self.handles])
 
-    def agent_weights(self, k: int) -> NumpyAgent:
-        return to_numpy(self.individual.agent_weights(k))
+    def start_stage(
+        self, stage_index: int, n_agents: int, seeds: list[int], origins: list[list[Origin]] | None
+    ) -> None:
+        if origins is None:
+            ray.get([a.start_stage.remote(stage_index, n_agents, s) for a, s in zip(self.handles, seeds, strict=True)])
+            return
+        # Ask for every needed agent before any actor switches to its child set (calls run in submission order).
+        refs = {o: self.handles[o[0]].agent_weights.remote(o[1]) for o in sorted({o for c in origins for o in c})}
+        ray.get([
+            a.start_stage.remote(stage_index, n_agents, seed, *[refs[o] for o in child])
+            for a, seed, child in zip(self.handles, seeds, origins, strict=True)
+        ])  # fmt: skip
 
-    def all_agent_weights(self) -> list[NumpyAgent]:
-        return [self.agent_weights(k) for k in range(self.individual.n_agents)]
+    def train(self, episodes: int) -> list[TrainReport]:
+        return ray.get([a.train.remote(episodes) for a in self.handles])
 
-    def checkpoint(self, name: str = LATEST) -> str:
-        ind = self.individual
-        self.storage.save_torch(name, {"n_agents": ind.n_agents, "seed": ind.seed, "state": ind.checkpoint()})
-        return f"{self.storage.uri}/{name}"
+    def validate(
+        self, episodes: int, rewards: str, seed: int | None = None, policy: str = "learned",
+        members: Sequence[int] | None = None,
+    ) -> list[np.ndarray]:  # fmt: skip
+        which = range(len(self.handles)) if members is None else members
+        return ray.get([self.handles[k].validate.remote(episodes, rewards, seed, policy) for k in which])
 
-    def restore(self, name: str) -> int:
-        """Load a stage checkpoint (``--resume``) and make it the latest."""
-        self._restore(self.storage.load_torch(name))
-        self.checkpoint()
-        return self.individual.n_agents
+    def episode_rewards(self, episodes: int, rewards: str, seed: int | None = None) -> list[np.ndarray]:
+        return ray.get([a.episode_rewards.remote(episodes, rewards, seed) for a in self.handles])
+
+    def weights_finite(self) -> list[bool]:
+        return ray.get([a.weights_finite.remote() for a in self.handles])
+
+    def all_agent_weights(self, k: int) -> list[NumpyAgent]:
+        return ray.get(self.handles[k].all_agent_weights.remote())
+
+    def checkpoint(self, name: str) -> None:
+        ray.get([a.checkpoint.remote(name) for a in self.handles])
+
+    def restore(self, name: str) -> None:
+        ray.get([a.restore.remote(name) for a in self.handles])
 
 
 @ray.remote(num_cpus=0, max_restarts=0)
@@ -137,9 +122,15 @@ class EDPCController:
     """Runs Algorithm 1; decides, while the individual actors train."""
 
     def __init__(self, config: dict[str, Any], storage_uri: str, run_id: str | None, tracking_uri: str) -> None:
-        from edpc_ray.controller import Controller
+        run_config = config_from_dict(config)
+        storage = Storage(storage_uri)
+        population = RayPopulation.start(run_config, storage_uri, prefix=run_id or storage.uri)
+        log = None
+        if run_id:
+            from edpc_ray.tracking import StageLogger
 
-        self.controller = Controller(config_from_dict(config), storage_uri, run_id, tracking_uri)
+            log = StageLogger(tracking_uri, run_id, [n for n, _ in run_config.curriculum.stages])
+        self.controller = Controller(run_config, population, storage, run_id=run_id, log=log)
 
-    def run(self, resume: bool = False) -> dict[str, Any]:
+    def run(self, resume: bool = False) -> RunSummary:
         return self.controller.run(resume=resume)

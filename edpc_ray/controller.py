@@ -1,37 +1,130 @@
-"""Algorithm 1 (EDPC) as plain code, run by the ``EDPCController`` actor.
+"""Algorithm 1 (EDPC) as plain code: the controller decides, a ``population.Population`` trains. No Ray here.
 
-The controller decides (validation gathering, selection, mutation, merge, the final test) and the individual
-actors train. Decisions are made in individual order from streams derived from the root seed (never in
-completion order), so the same config and seed give the same lineage. Every stage boundary is a checkpoint:
-each individual's agents in ``stage_<s>.pt`` and the controller's record in ``controller.json`` (written last,
-the commit point), from which ``--resume`` continues at the next stage.
+The controller decides (validation gathering, selection, mutation, merge, the final test) and the individuals
+train, in this process (``population.LocalPopulation``) or as Ray actors (``actors.RayPopulation``, run by the
+``actors.EDPCController`` actor). Decisions are made in individual order from streams derived from the root seed
+(never in completion order), so the same config and seed give the same lineage. Every stage boundary is a
+checkpoint: each individual's agents in ``stage_<s>.pt`` and the controller's record in ``controller.json``
+(written last, the commit point), from which ``--resume`` continues at the next stage.
+
+Stage numbering, the one place it is written down: a ``stage_index`` s is 0-based (``curriculum.stages[s]``,
+``stage_<s>.pt`` / ``stage_<s>_start.pt``, ``finished_stages`` and ``curves[i]["stage"]`` in ``controller.json``,
+the ``stage`` argument of ``tracking.StageLogger``, ``stage`` in results records); a ``stage_number`` s + 1 is
+1-based, for people (the progress lines ``stage 2/2 ...``, error messages, the learning-curve plot titles).
+MLflow keys name a stage by its N (``train/N6/...``), not by a number.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import ray
 
 from edpc_ray.config import RunConfig
 from edpc_ray.evolution import NonFiniteError, breed, choose_output, fitness
+from edpc_ray.population import Origin, Population
 from edpc_ray.seeding import derive_seed, numpy_rng
 from edpc_ray.storage import Storage
-from edpc_ray.tracking import StageLogger
+
+if TYPE_CHECKING:
+    from edpc_ray.tracking import StageLogger
 
 PROGRESS_CHUNKS = 10  # train calls per stage and individual: progress lines and crash-loss granularity
 CURVE_POINTS = 100  # learning-curve points kept per stage and individual (results records stay small)
+RECORD = "controller.json"
 
 
-def individual_cpus(config: RunConfig) -> float:
-    """Ray CPUs per individual: the config's share, or (0 = auto) an equal split of the cluster, at most 1."""
-    if config.individual.num_cpus > 0:
-        return config.individual.num_cpus
-    total = ray.cluster_resources().get("CPU", 1.0)
-    return math.floor(min(1.0, total / config.evolution.population_size) * 100) / 100
+@dataclass(frozen=True)
+class StageRecord:
+    """One finished stage of a run, as kept in ``controller.json``."""
+
+    stage_index: int  # 0-based
+    episodes: int  # episodes each individual trained (whole rounds of games)
+    lineage: dict[str, Any] | None = None  # how its population was bred (``BreedRecord.to_dict``); None: fresh
+    validation: list[list[float]] | None = None  # per individual, per agent: the validation that bred it
+    curve: dict[str, Any] | None = None  # its learning curves (None in records from before they were kept)
+
+
+@dataclass(frozen=True)
+class ControllerRecord:
+    """``controller.json``: the finished stages of a run; its JSON layout is the one runs have always written."""
+
+    run_id: str | None
+    stages: tuple[StageRecord, ...] = ()
+    nodes: tuple[str, ...] = ()  # Ray node of each individual (of the latest driver)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "finished_stages": [s.stage_index for s in self.stages],
+            "lineage": [s.lineage for s in self.stages],
+            "validation": [s.validation for s in self.stages if s.validation is not None],  # boundaries 1, 2, ...
+            "run_id": self.run_id,
+            "curves": [s.curve for s in self.stages if s.curve is not None],
+            "nodes": list(self.nodes),
+            "stage_episodes": [s.episodes for s in self.stages],  # where the run's metric step resumes
+        }
+
+    @classmethod
+    def from_json(cls, tree: dict[str, Any], config: RunConfig) -> ControllerRecord:
+        """A record as written by any version: one without ``stage_episodes`` counts the configured episodes."""
+        b, curves = config.individual.n_envs, {c["stage"]: c for c in tree.get("curves", [])}
+        validation, episodes = tree.get("validation", []), tree.get("stage_episodes", [])
+        stages = tuple(
+            StageRecord(
+                stage_index=s,
+                episodes=episodes[s] if s < len(episodes) else math.ceil(config.curriculum.stages[s][1] / b) * b,
+                lineage=tree["lineage"][s] if s < len(tree["lineage"]) else None,
+                validation=validation[s - 1] if 1 <= s <= len(validation) else None,
+                curve=curves.get(s),
+            )
+            for s in tree["finished_stages"]
+        )  # fmt: skip
+        return cls(run_id=tree.get("run_id"), stages=stages, nodes=tuple(tree.get("nodes", [])))
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """A finished run: the controller's final test and what it kept (``summary.json`` is ``to_dict()``).
+
+    Rewards are mean per-agent episode rewards; ``test_*`` on T_o noise-free test games, ``selection_*`` on the
+    T_m validation episodes that chose ``best_individual``. The last fields are filled in by the driver.
+    """
+
+    test_rewards: list[float]  # per individual
+    test_agent_rewards: list[list[float]]  # per individual, per agent
+    test_stderr: float  # of the chosen individual's mean, over the test episodes
+    selection_rewards: list[list[float]]  # per individual, per agent
+    selection_fitness: list[float]
+    excluded: list[int]  # individuals with non-finite rewards or weights
+    validation: list[list[list[float]]]  # per stage boundary (1, 2, ...), per individual, per agent
+    best_individual: int
+    best_of: int  # K
+    best_test_reward: float
+    reference: dict[str, float]  # "random", "scripted": on the same test games
+    fraction_of_scripted: float
+    n_agents: int  # the final stage's N
+    storage: str
+    nodes: list[str]
+    pids: list[int]
+    lineage: list[dict[str, Any] | None]  # per stage (``BreedRecord.to_dict``; None for the first)
+    curves: list[dict[str, Any]]  # per stage: [episodes, true, received] per individual
+    weights_artifact: str | None = None  # the chosen set's safetensors in MLflow
+    run_id: str | None = None
+    tracking_uri: str | None = None
+    run_dir: str | None = None
+    record: str | None = None  # the results record written
+
+    def to_dict(self) -> dict[str, Any]:
+        """The summary as JSON (the layout of ``summary.json`` and of ``results.build_record``'s input)."""
+        late = ("weights_artifact", "run_id", "tracking_uri", "run_dir", "record")
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in late or v is not None}
+
+    def replace(self, **changes: Any) -> RunSummary:
+        return dataclasses.replace(self, **changes)
 
 
 def _stderr(values: np.ndarray) -> float:
@@ -61,147 +154,118 @@ def _fmt_eta(seconds: float) -> str:
 
 
 class Controller:
-    def __init__(self, config: RunConfig, storage_uri: str, run_id: str | None, tracking_uri: str) -> None:
-        from edpc_ray.actors import IndividualActor
+    """Algorithm 1 over ``population``, checkpointing into ``storage``; ``log``: MLflow logging (None: off)."""
 
+    def __init__(
+        self, config: RunConfig, population: Population, storage: Storage, run_id: str | None = None,
+        log: StageLogger | None = None,
+    ) -> None:  # fmt: skip
         self.config = config
-        self.storage = Storage(storage_uri)
+        self.population = population
+        self.storage = storage
         self.stages = config.curriculum.stages
-        self.log = StageLogger(tracking_uri, run_id, [n for n, _ in self.stages]) if run_id else None
-        k = config.evolution.population_size
-        options: dict[str, Any] = {"num_cpus": individual_cpus(config)}
-        if config.individual.device.startswith("cuda"):
-            options["num_gpus"] = 1.0 / k
-        prefix = run_id or self.storage.uri
-        self.actors = [  # named, so that an operator (or a test) can find an individual: ray.get_actor(name)
-            IndividualActor.options(name=f"{prefix}/individual_{i}", **options).remote(config.to_dict(), storage_uri, i)
-            for i in range(k)
-        ]
-        self.record: dict[str, Any] = {
-            "finished_stages": [],
-            "lineage": [],
-            "validation": [],
-            "run_id": run_id,
-            "curves": [],
-        }
+        self.log = log
+        self.record = ControllerRecord(run_id=run_id)
 
     def say(self, text: str) -> None:
         print(f"[edpc] {text}", flush=True)
 
-    def run(self, resume: bool = False) -> dict[str, Any]:
-        first = 0
-        if resume and self.storage.exists("controller.json"):
-            self.record = self.storage.load_json("controller.json")
-            done = len(self.record["finished_stages"])
-            first = done
+    def run(self, resume: bool = False) -> RunSummary:
+        """Every stage not finished yet (``resume``: after those in ``controller.json``), then the final test."""
+        if resume and self.storage.exists(RECORD):
+            self.record = ControllerRecord.from_json(self.storage.load_json(RECORD), self.config)
+            done = len(self.record.stages)
             if self.log:
-                self.log.resume(self._finished_episodes())
+                self.log.resume(sum(s.episodes for s in self.record.stages))
             if done:
-                ray.get([a.restore.remote(f"stage_{done - 1}.pt") for a in self.actors])
+                self.population.restore(f"stage_{done - 1}.pt")
                 self.say(f"resuming after stage {done}/{len(self.stages)}")
-        nodes = ray.get([a.node.remote() for a in self.actors])
-        self.record["nodes"] = [n for n, _ in nodes]
-        for s in range(first, len(self.stages)):
-            self._stage(s)
+        nodes = tuple(n for n, _ in self.population.nodes())
+        self.record = dataclasses.replace(self.record, nodes=nodes)
+        for stage_index in range(len(self.record.stages), len(self.stages)):
+            self._stage(stage_index)
         return self._final_test()
 
-    def _stage(self, s: int) -> None:
-        n_agents, episodes = self.stages[s]
-        c = self.config
-        seeds = [derive_seed(c.seed, "individual", s, k) for k in range(len(self.actors))]
-        if s == 0:
-            ray.get([a.start_stage.remote(0, n_agents, seed) for a, seed in zip(self.actors, seeds, strict=True)])
-            self.record["lineage"].append(None)
+    def _stage(self, stage_index: int) -> None:
+        n_agents, episodes = self.stages[stage_index]
+        seeds = [derive_seed(self.config.seed, "individual", stage_index, k) for k in range(len(self.population))]
+        lineage = validation = None
+        if stage_index == 0:
+            self.population.start_stage(0, n_agents, seeds, None)
         else:
-            self._breed(s, seeds)
-        trained = self._train(s, n_agents, episodes)
+            lineage, validation = self._breed(stage_index, seeds)
+        trained, curve = self._train(stage_index, n_agents, episodes)
         if self.log:
-            self.log.stage_end(s)
-        ray.get([a.checkpoint.remote(f"stage_{s}.pt") for a in self.actors])
-        self.record["finished_stages"].append(s)
-        self.record.setdefault("stage_episodes", []).append(trained)  # where the run's metric step resumes
-        self.storage.save_json("controller.json", self.record)  # commit point of the stage
-        self.say(f"stage {s + 1}/{len(self.stages)} finished and checkpointed")
+            self.log.stage_end(stage_index)
+        self.population.checkpoint(f"stage_{stage_index}.pt")
+        stage = StageRecord(stage_index, trained, lineage, validation, curve)
+        self.record = dataclasses.replace(self.record, stages=(*self.record.stages, stage))
+        self.storage.save_json(RECORD, self.record.to_json())  # commit point of the stage
+        self.say(f"stage {stage_index + 1}/{len(self.stages)} finished and checkpointed")
 
-    def _finished_episodes(self) -> int:
-        """Episodes of the finished stages: recorded, or (a record from before the count) as configured."""
-        if "stage_episodes" in self.record:
-            return sum(self.record["stage_episodes"])
-        b = self.config.individual.n_envs
-        return sum(math.ceil(self.stages[s][1] / b) * b for s in self.record["finished_stages"])
-
-    def _train(self, s: int, n_agents: int, episodes: int) -> int:
-        """Train every individual for ``episodes`` (whole rounds of games); returns the episodes trained."""
-        c = self.config
-        chunk = max(
-            c.individual.n_envs,
-            math.ceil(episodes / PROGRESS_CHUNKS / c.individual.n_envs) * c.individual.n_envs,
-        )
+    def _train(self, stage_index: int, n_agents: int, episodes: int) -> tuple[int, dict[str, Any]]:
+        """Train every individual for ``episodes`` (whole rounds of games); returns the episodes trained and the
+        stage's learning curves (noise-free training reward against episodes, Fig. 3)."""
+        c, stage_number = self.config, stage_index + 1
+        b = c.individual.n_envs
+        chunk = max(b, math.ceil(episodes / PROGRESS_CHUNKS / b) * b)
         done, start = 0, time.perf_counter()
         last_print = -math.inf
-        rounds: list[list[tuple[int, float, float]]] = [[] for _ in self.actors]
+        rounds: list[list[tuple[int, float, float]]] = [[] for _ in range(len(self.population))]
         while done < episodes:
-            step = min(chunk, episodes - done)
-            reports = ray.get([a.train.remote(step) for a in self.actors])  # individual order
+            reports = self.population.train(min(chunk, episodes - done))  # individual order
             done += max(r.episodes for r in reports)
             for curve, r in zip(rounds, reports, strict=True):
                 curve.extend(r.curve)
             elapsed = time.perf_counter() - start
             if self.log:
-                self.log.train(s, n_agents, reports)
+                self.log.train(stage_index, n_agents, reports)
             if time.perf_counter() - last_print >= c.progress_every_s or done >= episodes:
                 last_print = time.perf_counter()
                 eta = elapsed / done * (episodes - done)
                 for k, r in enumerate(reports):
                     self.say(
-                        f"stage {s + 1}/{len(self.stages)} N={n_agents} ind {k}: {done}/{episodes} episodes  "
+                        f"stage {stage_number}/{len(self.stages)} N={n_agents} ind {k}: {done}/{episodes} episodes  "
                         f"reward noisy {r.mean_reward:8.2f} true {r.mean_true_reward:8.2f}  "
                         f"{r.env_steps_per_s:7.0f} steps/s {r.updates_per_s:5.1f} upd/s  ETA {_fmt_eta(eta)}"
                     )
-        self.record.setdefault("curves", []).append({  # noise-free training reward against episodes (Fig. 3)
-            "stage": s, "n_agents": n_agents, "episodes": done, "wall_s": round(time.perf_counter() - start, 1),
-            "individuals": [compress_curve(curve) for curve in rounds],
-        })  # fmt: skip
-        return done
+        curve = {
+            "stage": stage_index, "n_agents": n_agents, "episodes": done,
+            "wall_s": round(time.perf_counter() - start, 1), "individuals": [compress_curve(r) for r in rounds],
+        }  # fmt: skip
+        return done, curve
 
-    def _breed(self, s: int, seeds: list[int]) -> None:
-        """Algorithm 1 lines 4-14: validate, select, mutate, merge, ship the agents actor to actor."""
+    def _breed(self, stage_index: int, seeds: list[int]) -> tuple[dict[str, Any], list[list[float]]]:
+        """Algorithm 1 lines 4-14: validate, select, mutate, merge, ship the agents individual to individual.
+        Returns the breeding record and the validation rewards (per individual, per agent) it was made from."""
         c, ev = self.config, self.config.evolution
-        rewards = ray.get(
-            [a.validate.remote(ev.validation_episodes, ev.validation_rewards) for a in self.actors]
-        )  # fmt: skip
+        finished_number = stage_index  # the 1-based number of the stage whose population is validated
+        rewards = self.population.validate(ev.validation_episodes, ev.validation_rewards)
         diverged = [k for k, r in enumerate(rewards) if not np.all(np.isfinite(r))]
         if diverged:  # never breed from NaN: eq. 16 and Alg. 2 are undefined there
             raise NonFiniteError(
-                f"stage {s}: individuals {diverged} have non-finite validation rewards "
+                f"stage {finished_number}: individuals {diverged} have non-finite validation rewards "
                 f"{[np.asarray(rewards[k]).tolist() for k in diverged]} (diverged training); the run stops here, "
-                f"its last finished stage ({s}) stays checkpointed"
+                f"its last finished stage ({finished_number}) stays checkpointed"
             )
         fits = np.array([fitness(r) for r in rewards])
         lineage, record = breed(
             fits, rewards, method=ev.parent_selection, mutate=ev.mutation, mutation_prob=ev.mutation_prob,
-            alpha=ev.selection_alpha, top_n=ev.top_n, form=ev.selection_form, rng=numpy_rng(c.seed, "breed", s),
-            pairing=ev.pairing,
+            alpha=ev.selection_alpha, top_n=ev.top_n, form=ev.selection_form,
+            rng=numpy_rng(c.seed, "breed", stage_index), pairing=ev.pairing,
         )  # fmt: skip
-        self.record["validation"].append([r.tolist() for r in rewards])
-        self.record["lineage"].append(record.to_dict())
         if self.log:
-            self.log.breed(s, rewards, fits, record)
+            self.log.breed(stage_index, rewards, fits, record)
         for k, (f, r) in enumerate(zip(fits, rewards, strict=True)):
-            self.say(f"stage {s}: validation ind {k}: fitness {f:.2f}  agents {np.round(r, 2).tolist()}")
-        self.say(f"stage {s + 1}: lineage " + "; ".join(
+            self.say(f"stage {finished_number}: validation ind {k}: fitness {f:.2f}  agents {np.round(r, 2).tolist()}")
+        self.say(f"stage {stage_index + 1}: lineage " + "; ".join(
             f"child {k} <- " + " ".join(f"{o.parent}.{o.agent}" for o in child) for k, child in enumerate(lineage)
         ))  # fmt: skip
-        # Ask for every needed agent before any actor switches to its child set (calls run in submission order).
-        needed = sorted({(o.parent, o.agent) for child in lineage for o in child})
-        refs = {key: self.actors[key[0]].agent_weights.remote(key[1]) for key in needed}
-        n_agents = self.stages[s][0]
-        ray.get([
-            a.start_stage.remote(s, n_agents, seed, *[refs[(o.parent, o.agent)] for o in child])
-            for a, seed, child in zip(self.actors, seeds, lineage, strict=True)
-        ])  # fmt: skip
+        origins: list[list[Origin]] = [[(o.parent, o.agent) for o in child] for child in lineage]
+        self.population.start_stage(stage_index, self.stages[stage_index][0], seeds, origins)
+        return record.to_dict(), [r.tolist() for r in rewards]
 
-    def _final_test(self) -> dict[str, Any]:
+    def _final_test(self) -> RunSummary:
         """Algorithm 1 lines 17-19, without selection bias: choose the set on validation episodes, then report
         its test reward from T_o noise-free episodes on seeds that did not choose it.
 
@@ -209,49 +273,36 @@ class Controller:
         individuals with non-finite rewards or weights are excluded (all excluded: ``NonFiniteError``). Testing:
         every individual, and the random and scripted references at the same N, on the same T_o test games.
         """
-        ev, k = self.config.evolution, len(self.actors)
+        ev, pop = self.config.evolution, self.population
         select_seed, seed = derive_seed(self.config.seed, "select"), derive_seed(self.config.seed, "test")
-        selection = ray.get(
-            [a.validate.remote(ev.validation_episodes, ev.validation_rewards, select_seed) for a in self.actors]
-        )
-        finite = ray.get([a.weights_finite.remote() for a in self.actors])
-        choice = choose_output(selection, finite)
-        episodes = ray.get([a.episode_rewards.remote(ev.test_episodes, "true", seed) for a in self.actors])
+        selection = pop.validate(ev.validation_episodes, ev.validation_rewards, select_seed)
+        choice = choose_output(selection, pop.weights_finite())
+        episodes = pop.episode_rewards(ev.test_episodes, "true", seed)
         random, scripted = (
-            float(np.mean(r)) for r in ray.get(
-                [self.actors[0].validate.remote(ev.test_episodes, "true", seed, p) for p in ("random", "scripted")]
-            )
+            float(np.mean(r)) for r in [pop.validate(ev.test_episodes, "true", seed, p, members=[0])[0]
+                                        for p in ("random", "scripted")]
         )  # fmt: skip
         rewards = [e.mean(0) for e in episodes]  # (N,) per individual
         means = [float(np.mean(r)) for r in rewards]
         best = choice.best
         if not np.isfinite(means[best]):
             raise NonFiniteError(f"the chosen individual {best} has a non-finite test reward {means[best]}")
-        best_agents = ray.get(self.actors[best].all_agent_weights.remote())
+        best_agents = pop.all_agent_weights(best)
         fraction = (means[best] - random) / (scripted - random) if scripted != random else float("nan")
-        summary = {
-            "test_rewards": means,
-            "test_agent_rewards": [r.tolist() for r in rewards],
-            "test_stderr": _stderr(episodes[best].mean(1)),
-            "selection_rewards": [r.tolist() for r in selection],
-            "selection_fitness": list(choice.fitnesses),
-            "excluded": list(choice.excluded),
-            "validation": self.record["validation"],
-            "best_individual": best,
-            "best_of": k,
-            "best_test_reward": means[best],
-            "reference": {"random": random, "scripted": scripted},
-            "fraction_of_scripted": fraction,
-            "n_agents": self.stages[-1][0],
-            "storage": self.storage.uri,
-            "nodes": self.record.get("nodes", []),
-            "pids": [pid for _, pid in ray.get([a.node.remote() for a in self.actors])],
-            "lineage": self.record["lineage"],
-            "curves": self.record.get("curves", []),  # per stage: [episodes, true, received] per individual
-        }
-        self.storage.save_json("summary.json", summary)
+        stages = self.record.stages
+        summary = RunSummary(
+            test_rewards=means, test_agent_rewards=[r.tolist() for r in rewards],
+            test_stderr=_stderr(episodes[best].mean(1)), selection_rewards=[r.tolist() for r in selection],
+            selection_fitness=list(choice.fitnesses), excluded=list(choice.excluded),
+            validation=[s.validation for s in stages if s.validation is not None], best_individual=best,
+            best_of=len(pop), best_test_reward=means[best], reference={"random": random, "scripted": scripted},
+            fraction_of_scripted=fraction, n_agents=self.stages[-1][0], storage=self.storage.uri,
+            nodes=list(self.record.nodes), pids=[pid for _, pid in pop.nodes()],
+            lineage=[s.lineage for s in stages], curves=[s.curve for s in stages if s.curve is not None],
+        )  # fmt: skip
+        self.storage.save_json("summary.json", summary.to_dict())
         if self.log:
-            summary["weights_artifact"] = self.log.final(summary, best_agents)
+            summary = summary.replace(weights_artifact=self.log.final(summary.to_dict(), best_agents))
         if choice.excluded:
             self.say(f"excluded (non-finite rewards or weights): individuals {list(choice.excluded)}")
         self.say(f"chosen on {ev.validation_episodes} {ev.validation_rewards} validation episodes: ind {best}; "

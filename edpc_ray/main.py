@@ -15,372 +15,68 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
-import signal
 import sys
-import threading
-import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from edpc_ray.config import ConfigError, RunConfig, load_config
 from edpc_ray.storage import Storage, StorageError
 
-RUN_ID = re.compile(r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]*")  # one folder name below storage_path/name
-
-
-def _init_ray(num_cpus: int | None = None) -> bool:
-    """Connect or start Ray; returns whether this call started it (and so must shut it down)."""
-    import ray
-
-    if ray.is_initialized():
-        return False
-    if os.environ.get("RAY_ADDRESS"):
-        ray.init()  # under `ray job submit`: connect, no resource arguments
-    else:
-        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False)
-    return True
-
-
-def check_resources(config: RunConfig) -> None:
-    """Fail before any actor starts when the population cannot be placed."""
-    import ray
-
-    from edpc_ray.controller import individual_cpus
-
-    total = ray.cluster_resources().get("CPU", 0.0)
-    need = individual_cpus(config) * config.evolution.population_size
-    if need > total + 1e-9:
-        raise ConfigError(
-            f"individual.num_cpus x evolution.population_size = {need:g} CPUs, but the cluster has {total:g}; "
-            "lower individual.num_cpus (0 = auto split) or the population size"
-        )
-    if config.individual.device.startswith("cuda") and ray.cluster_resources().get("GPU", 0.0) < 1:
-        raise ConfigError("individual.device is cuda but the Ray cluster has no GPU")
-
-
-def check_replay_memory(config: RunConfig) -> None:
-    """Fail before Ray starts when the individuals' replays cannot fit this machine's free memory.
-
-    Checked for a local Ray on the CPU, where all K individuals share this machine; on a cluster or a GPU each
-    individual's ``Replay`` checks its own node's memory before it allocates.
-    """
-    from edpc_ray.replay import check_memory, replay_nbytes
-
-    if os.environ.get("RAY_ADDRESS") or config.individual.device != "cpu":
-        return
-    cap, k = config.learner.replay_capacity, config.evolution.population_size
-    n = max(n for n, _ in config.curriculum.stages)
-    per = max(replay_nbytes(cap, m, config.env.with_agents(m).foods) for m, _ in config.curriculum.stages)
-    what = f"learner.replay_capacity={cap:,} for {k} individuals (evolution.population_size) of up to {n} agents"
-    check_memory(k * per, what)
-
-
-def check_run_id(resume: str) -> None:
-    """``--resume`` names one run folder: not empty, no path separators, not '.' or '..'."""
-    if not RUN_ID.fullmatch(resume) or resume.strip(".") == "":
-        raise ConfigError(
-            f"--resume needs the id of a run (its folder under storage_path/name: letters, digits, '_', '-', '.'), "
-            f"got {resume!r}"
-        )
-
-
-def resume_point(config: RunConfig, resume: str) -> tuple[Storage, dict[str, Any]]:
-    """The folder and the checked ``controller.json`` record of the run ``--resume`` names."""
-    check_run_id(resume)
-    storage = Storage(config.storage_path).child(config.name, resume)
-    where = storage.uri_of("controller.json")
-    if not storage.exists("controller.json"):
-        raise ConfigError(f"--resume {resume}: no checkpoint at {where} (set name= and storage_path= of the run)")
-    record = storage.load_json("controller.json")
-    problem = _record_problem(record, len(config.curriculum.stages))
-    if problem:
-        raise StorageError(f"{where}: not a controller record: {problem}")
-    return storage, record
-
-
-def _record_problem(record: Any, n_stages: int) -> str | None:
-    """What is wrong with a ``controller.json`` record (None if it is one a run can resume from)."""
-    if not isinstance(record, dict):
-        return f"expected a JSON object, got {type(record).__name__}"
-    if not isinstance(record.get("run_id"), str) or not RUN_ID.fullmatch(record["run_id"]):
-        return f"run_id must be the run's id, got {record.get('run_id')!r}"
-    for key in ("lineage", "validation"):
-        if not isinstance(record.get(key), list):
-            return f"{key} must be a list, got {record.get(key)!r}"
-    done = record.get("finished_stages")
-    if not isinstance(done, list) or done != list(range(len(done))) or len(done) > n_stages:
-        return f"finished_stages must be [0, 1, ...] for at most {n_stages} stages, got {done!r}"
-    return None
-
-
-def _check_writable(storage: Storage) -> None:
-    try:
-        storage.check_writable()
-    except OSError as err:
-        raise ConfigError(f"storage_path: {storage.uri} is not writable ({err})") from err
-
-
-def check_storage(
-    config: RunConfig, resume: str | None = None, tracking_uri: str = ""
-) -> tuple[Storage, dict[str, Any] | None]:
-    """Fail before Ray starts and before an MLflow run is made when the checkpoints cannot be written or, for
-    ``--resume``, read: the run id, the run's ``controller.json`` and each individual's last stage checkpoint.
-
-    Returns the folder the run's checkpoints go under (the experiment's for a new run, the run's own for a resume)
-    and, for a resume, the run's record. A resume refused once its run folder is found marks its MLflow run
-    FAILED: it exists, and its driver is gone (else it would not be resumed).
-    """
-    root = Storage(config.storage_path).child(config.name)
-    if resume is None:  # "" is refused below, not taken for "no resume"
-        _check_writable(root)
-        return root, None
-    check_run_id(resume)
-    storage = root.child(resume)
-    if not storage.exists("controller.json"):  # no run folder: nothing to mark
-        raise ConfigError(f"--resume {resume}: no checkpoint at {storage.uri_of('controller.json')} "
-                          "(set name= and storage_path= of the run)")  # fmt: skip
-    try:
-        storage, record = resume_point(config, resume)  # read once, its fields checked
-        done = len(record["finished_stages"])
-        for k in range(config.evolution.population_size) if done else ():
-            name = f"individual_{k}/stage_{done - 1}.pt"
-            try:
-                storage.load_torch(name)
-            except Exception as err:  # CheckpointError, and whatever else torch.load raises
-                raise ConfigError(f"--resume {resume}: {storage.uri}/{name} is unreadable ({err})") from err
-        _check_writable(storage)
-    except (ConfigError, StorageError) as err:
-        if tracking_uri:  # the folder's name is the MLflow run id
-            _end_run(tracking_uri, resume, "FAILED", err)
-        raise
-    return storage, record
-
-
-def _end_run(tracking_uri: str, run_id: str, status: str, err: BaseException | None = None) -> None:
-    """Mark the MLflow run ended; a failure to do so is printed, never raised over the run's own error."""
-    from edpc_ray.tracking import finish_run
-
-    try:
-        finish_run(tracking_uri, run_id, status, reason=f"{type(err).__name__}: {err}" if err else "")
-    except Exception as mark_err:
-        print(f"[edpc] warning: could not mark MLflow run {run_id} {status}: {mark_err}", file=sys.stderr, flush=True)
-
-
-def _exit_on_sigterm() -> None:
-    """SIGTERM (``kill``, ``ray job stop``, a pod deletion) exits through the ``finally`` blocks: the MLflow run is
-    marked KILLED and a local Ray is shut down (Python's default would end the process on the spot)."""
-
-    def handler(signum: int, frame: Any) -> None:
-        raise SystemExit(128 + signum)
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, handler)
-
+if TYPE_CHECKING:
+    from edpc_ray.controller import RunSummary
 
 RESOURCE_TIMEOUT_S = 600.0  # how long an attached cluster's autoscaler gets to add the CPUs a run needs
 
 
-def check_before_ray(config: RunConfig) -> None:
-    """Mistakes found before Ray starts: CUDA asked for where a local Ray would have none, an unreachable tracking
-    server (a short connect timeout instead of MLflow's minutes of retries)."""
-    from edpc_ray.tracking import check_tracking_server, resolve_tracking_uri
-
-    if config.individual.device.startswith("cuda") and not os.environ.get("RAY_ADDRESS"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise ConfigError(
-                f"individual.device={config.individual.device} but torch sees no CUDA device here (torch "
-                f"{torch.__version__}, CUDA build: {torch.version.cuda or 'no'}); use individual.device=cpu, or "
-                "submit to a cluster with GPU nodes (RAY_ADDRESS)"
-            )
-    check_tracking_server(resolve_tracking_uri(config.tracking_uri))
-
-
-def needed_cpus(config: RunConfig, total: float) -> float:
-    """CPUs the population needs on a cluster of ``total`` CPUs: K x individual.num_cpus, or with the auto split
-    (0) K x 1 on a cluster that has no CPU yet (a 0-CPU head waiting for its autoscaler), else what fits."""
-    k = config.evolution.population_size
-    if config.individual.num_cpus > 0:
-        return k * config.individual.num_cpus
-    return float(k) if total <= 0 else 0.0
-
-
-def wait_for_resources(config: RunConfig, timeout_s: float, poll_s: float = 5.0) -> bool:
-    """On a cluster that can grow (an autoscaler: KubeRay with ``minReplicas: 0``, a 0-CPU head), ask for the
-    population's CPUs (``ray.autoscaler.sdk.request_resources``) and wait up to ``timeout_s`` for them to join.
-
-    The request stays until ``release_resources`` (the autoscaler keeps those nodes while it stands). A cluster
-    without an autoscaler ends in a ``ConfigError`` after ``timeout_s``; ``timeout_s = 0`` leaves the refusal to
-    ``check_resources``. Returns whether a request was made.
-    """
-    import ray
-
-    total = ray.cluster_resources().get("CPU", 0.0)
-    need = needed_cpus(config, total)
-    if need <= total + 1e-9 or timeout_s <= 0:
-        return False
-    from ray.autoscaler.sdk import request_resources
-
-    k = config.evolution.population_size
-    share = need / k
-    request_resources(bundles=[{"CPU": share}] * k)
-    print(f"[edpc] the cluster has {total:g} CPUs, the run needs {need:g} ({k} individuals x {share:g}): asked the "
-          f"autoscaler for them, waiting up to {timeout_s:.0f} s", flush=True)  # fmt: skip
-    deadline = time.monotonic() + timeout_s
-    while True:
-        time.sleep(poll_s)
-        total = ray.cluster_resources().get("CPU", 0.0)
-        if need <= total + 1e-9:
-            print(f"[edpc] the cluster has {total:g} CPUs now: starting", flush=True)
-            return True
-        if time.monotonic() >= deadline:
-            raise ConfigError(
-                f"the cluster still has {total:g} of the {need:g} CPUs the run needs after {timeout_s:.0f} s of "
-                "waiting for an autoscaler; add worker nodes, lower individual.num_cpus or the population size, "
-                "or wait longer (--resource-timeout)"
-            )
-        print(f"[edpc] waiting for CPUs: {total:g} of {need:g}, "
-              f"{max(0.0, deadline - time.monotonic()):.0f} s left", flush=True)  # fmt: skip
-
-
-def release_resources() -> None:
-    """Withdraw this driver's standing autoscaler request (a no-op where none was made)."""
-    import ray
-    from ray.autoscaler.sdk import request_resources
-
-    if ray.is_initialized():
-        request_resources(bundles=[])
-
-
-def run_training(
-    config: RunConfig,
-    *,
-    resume: str | None = None,
-    run_dir: str | None = None,
-    tags: dict[str, str] | None = None,
-    on_start: Callable[[str, str], None] | None = None,
-) -> dict[str, Any]:
-    """One run on the current Ray cluster (initialise Ray first). Returns the controller's summary.
-
-    Once the MLflow run exists every way out marks it: FINISHED, KILLED (Ctrl-C, SIGTERM) or FAILED. ``tags``: more
-    MLflow tags of a new run (a sweep's child run); ``on_start(run_id, storage_uri)`` is called once the run exists,
-    before training (a Tune trial watches the checkpoints there).
-    """
-    import ray
-
-    from edpc_ray.actors import EDPCController
-    from edpc_ray.tracking import reopen_run, resolve_tracking_uri, start_run
-
-    tracking_uri = resolve_tracking_uri(config.tracking_uri)
-    storage, record = check_storage(config, resume, tracking_uri)
-    check_resources(config)
-    if record is not None:
-        run_id = record["run_id"]
-        reopen_run(tracking_uri, run_id)
-    else:
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        run_name = f"{config.algorithm}-sigma{config.env.noise_rate:g}-seed{config.seed}-{stamp}"
-        run_id = start_run(config, tracking_uri, run_name, tags)
-        storage = storage.child(run_id)
-    try:
-        if record is None:
-            storage.save_json("config.json", config.to_dict())
-        print(f"[edpc] run {run_id}: checkpoints in {storage.uri}; MLflow at {tracking_uri}", flush=True)
-        if on_start is not None:
-            on_start(run_id, storage.uri)
-        controller = EDPCController.remote(config.to_dict(), storage.uri, run_id, tracking_uri)
-        try:
-            summary = ray.get(controller.run.remote(resume=record is not None))
-        finally:
-            ray.kill(controller)
-    except (KeyboardInterrupt, SystemExit) as err:
-        _end_run(tracking_uri, run_id, "KILLED", err)
-        raise
-    except BaseException as err:
-        _end_run(tracking_uri, run_id, "FAILED", err)
-        raise
-    _end_run(tracking_uri, run_id, "FINISHED")
-    summary.update(run_id=run_id, tracking_uri=tracking_uri, run_dir=storage.uri)
-    record_result(config, summary)
-    return summary
-
-
-def record_result(config: RunConfig, summary: dict[str, Any]) -> None:
-    """After a successful run: its results record (``results_dir``; off when empty), named in the summary."""
-    from edpc_ray.results import write_record
-
-    path = write_record(config, summary)
-    if path is not None:
-        summary["record"] = str(path)
-        print(f"[edpc] results record: {path}", flush=True)
-
-
-def skip_recorded(config: RunConfig) -> bool:
-    """Whether this run's results record exists already (then the run is skipped, and this says so); a record
-    made with other settings is a ``ConfigError``."""
-    from edpc_ray.results import check_record_matches, existing_record
-
-    path = existing_record(config)
-    if path is not None:
-        check_record_matches(config, path)
-        print(f"[edpc] skip {config.algorithm} sigma={config.env.noise_rate:g} seed={config.seed}: its record "
-              f"exists at {path} (delete it to run again)", flush=True)  # fmt: skip
-    return path is not None
-
-
-def print_summary(summary: dict[str, Any]) -> None:
+def print_summary(summary: RunSummary) -> None:
     """The run's result beside the random and scripted references measured on the same test games."""
-    ref, n = summary["reference"], summary["n_agents"]
+    ref, n, best = summary.reference, summary.n_agents, summary.best_individual
     print(f"\nindividual  chosen on: validation fitness  test reward (noise-free, N={n})")
-    for k, test in enumerate(summary["test_rewards"]):
-        fit = summary["selection_fitness"][k]
-        mark = "  <- chosen" if k == summary["best_individual"] else ""
-        note = "  (excluded: non-finite)" if k in summary["excluded"] else ""
+    for k, test in enumerate(summary.test_rewards):
+        fit = summary.selection_fitness[k]
+        mark = "  <- chosen" if k == best else ""
+        note = "  (excluded: non-finite)" if k in summary.excluded else ""
         print(f"{k:>10}  {fit:>23.2f}  {test:>30.2f}{mark}{note}")
     print(f"{'random':>10}  {'':>23}  {ref['random']:>30.2f}")
     print(f"{'scripted':>10}  {'':>23}  {ref['scripted']:>30.2f}")
     print(
-        f"chosen agent set: individual {summary['best_individual']} of {summary['best_of']} ({n} agents): test "
-        f"{summary['best_test_reward']:.2f} ± {summary['test_stderr']:.2f} (s.e.) per agent and episode, "
-        f"{100 * summary['fraction_of_scripted']:.0f}% of the way from random to scripted"
+        f"chosen agent set: individual {best} of {summary.best_of} ({n} agents): test "
+        f"{summary.best_test_reward:.2f} ± {summary.test_stderr:.2f} (s.e.) per agent and episode, "
+        f"{100 * summary.fraction_of_scripted:.0f}% of the way from random to scripted"
     )
-    print(f"weights: {summary.get('weights_artifact', summary['run_dir'])}")
-    print(f"MLflow run: {summary['run_id']} at {summary['tracking_uri']}")
+    print(f"weights: {summary.weights_artifact or summary.run_dir}")
+    print(f"MLflow run: {summary.run_id} at {summary.tracking_uri}")
     from edpc_ray.tracking import ui_link
 
-    link = ui_link(summary["tracking_uri"], summary["run_id"])
+    link = ui_link(summary.tracking_uri, summary.run_id)
     if link:
         print(f"MLflow UI: {link}")
-    print(f"checkpoints: {summary['run_dir']}", flush=True)
+    print(f"checkpoints: {summary.run_dir}", flush=True)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    if args.resume is not None:
-        check_run_id(args.resume)
-    config = _config_of_run(args) if args.resume and not args.config else load_config(args.config, args.set)
+    from edpc_ray import driver
     from edpc_ray.tracking import resolve_tracking_uri
 
+    if args.resume is not None:
+        driver.check_run_id(args.resume)
+    config = _config_of_run(args) if args.resume and not args.config else load_config(args.config, args.set)
     # before Ray starts: the run id, a missing or corrupt controller.json or stage checkpoint, unwritable storage
-    check_storage(config, args.resume, resolve_tracking_uri(config.tracking_uri))
-    check_replay_memory(config)
-    if skip_recorded(config):
+    driver.check_storage(config, args.resume, resolve_tracking_uri(config.tracking_uri))
+    driver.check_replay_memory(config)
+    if driver.skip_recorded(config):
         return 0
-    check_before_ray(config)
-    started, requested = _init_ray(), False
-    _exit_on_sigterm()
+    driver.check_before_ray(config)
+    started, requested = driver.init_ray(), False
+    driver.exit_on_sigterm()
     try:
-        requested = wait_for_resources(config, _resource_timeout(args))
-        print_summary(run_training(config, resume=args.resume))
+        requested = driver.wait_for_resources(config, _resource_timeout(args))
+        print_summary(driver.run_training(config, resume=args.resume))
     finally:
         if requested:
-            release_resources()
+            driver.release_resources()
         if started:
-            import ray
-
-            ray.shutdown()
+            driver.shutdown_ray()
     return 0
 
 
@@ -416,6 +112,7 @@ def _config_of_run(args: argparse.Namespace) -> RunConfig:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """The grid's trials and their results; exit status 1 when a trial failed (every trial is still listed)."""
+    from edpc_ray import driver
     from edpc_ray.sweep import check_resumable, parse_grid, resolved_base, run_sweep, sweep_points
 
     config = load_config(args.config, args.set)
@@ -427,19 +124,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.resume:
         check_resumable(resolved_base(config), args.resume)
     for _, _, point_config in sweep_points(config, grid, args.seeds, args.set, args.config):
-        check_replay_memory(point_config)  # every point validated before Ray starts (a grid typo too)
-        check_before_ray(point_config)
-    check_before_ray(config)
-    started = _init_ray()
+        driver.check_replay_memory(point_config)  # every point validated before Ray starts (a grid typo too)
+        driver.check_before_ray(point_config)
+    driver.check_before_ray(config)
+    started = driver.init_ray()
     try:
         results = run_sweep(
             config, grid, seeds=args.seeds, overrides=args.set, config_path=args.config, resume=args.resume
         )
     finally:
         if started:
-            import ray
-
-            ray.shutdown()
+            driver.shutdown_ray()
     print(f"\n{'trial':<40}  {'test reward':>11}  {'stages':>6}  MLflow run")
     for r in results:
         stages = r.get("finished_stages", "-")

@@ -23,8 +23,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+import ray
 from ray import tune
 
+from edpc_ray.actors import cpu_share
 from edpc_ray.config import (
     ConfigError,
     RunConfig,
@@ -34,6 +36,8 @@ from edpc_ray.config import (
     preset_overrides,
     without_preset,
 )
+from edpc_ray.controller import RECORD
+from edpc_ray.driver import run_training
 from edpc_ray.results import check_record_matches, existing_record
 from edpc_ray.storage import Storage
 from edpc_ray.tracking import (
@@ -116,19 +120,9 @@ def trial_name(config: RunConfig, point: dict[str, Any]) -> str:
     return "-".join([name, *rest])
 
 
-def individual_share(config: RunConfig, total_cpus: float) -> float:
-    """CPUs per individual of a trial: individual.num_cpus, else an equal split of the cluster (at most 1; 1 on a
-    cluster with no CPU yet, whose autoscaler adds nodes for the pending placement group)."""
-    if config.individual.num_cpus > 0:
-        return config.individual.num_cpus
-    if total_cpus <= 0:
-        return 1.0
-    k = config.evolution.population_size
-    return math.floor(min(1.0, (total_cpus - TRIAL_CPUS) / k) * 100) / 100
-
-
 def _bundles(config: RunConfig, total_cpus: float) -> list[dict[str, float]]:
-    share = individual_share(config, total_cpus)
+    """A trial's placement group: its own bundle, then one per individual (``actors.cpu_share`` each)."""
+    share = cpu_share(config, total_cpus, reserved=TRIAL_CPUS)
     return [{"CPU": TRIAL_CPUS}] + [{"CPU": share}] * config.evolution.population_size
 
 
@@ -157,8 +151,6 @@ def edpc_run(point: dict[str, Any], base: dict[str, Any], tags: dict[str, str], 
 
     Reports per finished stage ``finished_stages``, ``n_agents``, ``run_id`` (``test_reward`` nan until the end)
     with a checkpoint; restored from a checkpoint, the run resumes after its last finished stage."""
-    from edpc_ray.main import run_training
-
     share = _trial_share() or base["individual"]["num_cpus"]
     config = point_config(base, point, keep, **{"individual.num_cpus": share})
     record = existing_record(config)
@@ -200,15 +192,15 @@ def edpc_run(point: dict[str, Any], base: dict[str, Any], tags: dict[str, str], 
     if "error" in outcome:
         raise outcome["error"]
     summary = outcome["summary"]
-    payload = {"run_id": summary["run_id"], "finished_stages": n_stages}
-    _save_checkpoint(payload, _metrics(config, summary["run_id"], n_stages, test_reward=summary["best_test_reward"]))
+    payload = {"run_id": summary.run_id, "finished_stages": n_stages}
+    _save_checkpoint(payload, _metrics(config, summary.run_id, n_stages, test_reward=summary.best_test_reward))
 
 
 def _finished_stages(storage_uri: str) -> int:
     """Stages committed in a run's ``controller.json`` (0 before the first; a half-written file reads as 0)."""
     storage = Storage(storage_uri)
     try:
-        return len(storage.load_json("controller.json")["finished_stages"]) if storage.exists("controller.json") else 0
+        return len(storage.load_json(RECORD)["finished_stages"]) if storage.exists(RECORD) else 0
     except (OSError, ValueError, KeyError):
         return 0
 
@@ -226,8 +218,6 @@ def run_sweep(
 
     ``resume``: a stopped sweep's id; its Tune experiment is restored (the grid is the stored one). A point whose
     results record exists is not trained: it is reported with the record's test reward."""
-    import ray
-
     triples = sweep_points(config, grid, seeds, overrides, config_path)  # every point validated before any trial
     base, keep = resolved_base(config), tuple(sorted(explicit_paths(config_path, overrides)))
     points, configs = [p for _, p, _ in triples], [c for _, _, c in triples]

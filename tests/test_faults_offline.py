@@ -32,7 +32,7 @@ def _truncate(path: Path) -> None:
 
 
 def test_truncated_latest_falls_back_to_the_newest_intact_stage_checkpoint(tmp_path, capsys):
-    from edpc_ray.actors import load_latest
+    from edpc_ray.population import load_latest
 
     config = smoke_config(tmp_path)
     storage = Storage(str(tmp_path / "individual_0"))
@@ -50,7 +50,7 @@ def test_truncated_latest_falls_back_to_the_newest_intact_stage_checkpoint(tmp_p
 
 
 def test_intact_latest_is_used_and_no_checkpoint_means_a_fresh_actor(tmp_path, capsys):
-    from edpc_ray.actors import load_latest
+    from edpc_ray.population import load_latest
 
     config = smoke_config(tmp_path)
     storage = Storage(str(tmp_path / "individual_0"))
@@ -62,7 +62,7 @@ def test_intact_latest_is_used_and_no_checkpoint_means_a_fresh_actor(tmp_path, c
 
 
 def test_truncated_latest_without_any_intact_checkpoint_names_the_file(tmp_path):
-    from edpc_ray.actors import load_latest
+    from edpc_ray.population import load_latest
 
     config = smoke_config(tmp_path)
     storage = Storage(str(tmp_path / "individual_0"))
