@@ -18,7 +18,7 @@ from collections.abc import Callable
 from typing import Any
 
 import ray
-from ray.autoscaler.sdk import request_resources
+from ray.autoscaler import sdk as autoscaler
 
 from edpc_ray.actors import EDPCController, individual_cpus
 from edpc_ray.config import ConfigError, RunConfig
@@ -219,7 +219,7 @@ def wait_for_resources(config: RunConfig, timeout_s: float, poll_s: float = 5.0)
         return False
     k = config.evolution.population_size
     share = need / k
-    request_resources(bundles=[{"CPU": share}] * k)
+    autoscaler.request_resources(bundles=[{"CPU": share}] * k)
     print(f"[edpc] the cluster has {total:g} CPUs, the run needs {need:g} ({k} individuals x {share:g}): asked the "
           f"autoscaler for them, waiting up to {timeout_s:.0f} s", flush=True)  # fmt: skip
     deadline = time.monotonic() + timeout_s
@@ -242,7 +242,7 @@ def wait_for_resources(config: RunConfig, timeout_s: float, poll_s: float = 5.0)
 def release_resources() -> None:
     """Withdraw this driver's standing autoscaler request (a no-op where none was made)."""
     if ray.is_initialized():
-        request_resources(bundles=[])
+        autoscaler.request_resources(bundles=[])
 
 
 def run_training(

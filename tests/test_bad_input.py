@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from edpc_ray import main
+from edpc_ray import driver, main
 from edpc_ray.config import ConfigError, load_config
 from edpc_ray.replay import Replay
 from edpc_ray.storage import CheckpointError, Storage, StorageError
@@ -24,7 +24,7 @@ def no_ray(monkeypatch):
     def tripwire(*args, **kwargs):
         raise AssertionError("Ray was started before the bad input was refused")
 
-    monkeypatch.setattr(main, "_init_ray", tripwire)
+    monkeypatch.setattr(driver, "init_ray", tripwire)
 
 
 def test_replay_larger_than_memory_is_refused_with_bytes_needed_and_available() -> None:

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from edpc_ray import main
+from edpc_ray import driver, main
 from edpc_ray.config import ConfigError, RunConfig, load_config
 from tests.conftest import SMOKE
 
@@ -111,14 +111,14 @@ def fake_cluster(monkeypatch):
 def test_zero_cpu_head_asks_the_autoscaler_and_waits(fake_cluster, capsys):
     config = load_config(SMOKE)  # K = 3, individual.num_cpus = 0 (auto)
     fake = fake_cluster([0.0, 0.0, 1.0, 3.0])
-    assert main.wait_for_resources(config, timeout_s=30, poll_s=0.01)
+    assert driver.wait_for_resources(config, timeout_s=30, poll_s=0.01)
     assert fake.requests == [[{"CPU": 1.0}] * 3]  # one CPU per individual
     out = capsys.readouterr().out
     assert "the cluster has 0 CPUs, the run needs 3 (3 individuals x 1): asked the autoscaler" in out
     assert "the cluster has 3 CPUs now: starting" in out
 
     fake = fake_cluster([2.0])  # a cluster with CPUs and the auto split: nothing to wait for
-    assert not main.wait_for_resources(config, timeout_s=30, poll_s=0.01)
+    assert not driver.wait_for_resources(config, timeout_s=30, poll_s=0.01)
     assert fake.requests == []
 
 
@@ -126,9 +126,9 @@ def test_waiting_for_resources_ends_with_a_clear_error(fake_cluster):
     config = load_config(SMOKE, ["individual.num_cpus=1", "algorithm=maddpg"])  # K = 1
     fake = fake_cluster([0.0])
     with pytest.raises(ConfigError, match="still has 0 of the 1 CPUs the run needs after 0 s"):
-        main.wait_for_resources(config, timeout_s=0.05, poll_s=0.01)
+        driver.wait_for_resources(config, timeout_s=0.05, poll_s=0.01)
     assert fake.requests == [[{"CPU": 1.0}]]
-    main.wait_for_resources(config, timeout_s=0)  # 0 = no waiting: check_resources refuses as before
+    driver.wait_for_resources(config, timeout_s=0)  # 0 = no waiting: check_resources refuses as before
 
 
 def test_attached_cluster_waits_by_default_local_does_not(monkeypatch):
@@ -150,3 +150,13 @@ def test_each_trial_reserves_its_own_population():
     assert _bundles(maddpg, 0.0) == [{"CPU": 0.01}, {"CPU": 1.0}]  # a 0-CPU head: the autoscaler adds a node
     assert trial_name(maddpg, {"algorithm": "maddpg", "seed": 0}) == "maddpg-sigma3-seed0"
     assert trial_name(edpc, {"evolution.population_size": 5, "seed": 1}) == "edpc-sigma3-seed1-population_size=5"
+
+
+def test_one_cpu_share_formula_for_runs_and_sweep_trials():
+    from edpc_ray.actors import cpu_share
+
+    k3 = load_config(SMOKE)  # K = 3, individual.num_cpus = 0 (auto)
+    assert cpu_share(k3, 2.0) == 0.66 and cpu_share(k3, 8.0) == 1.0  # an equal split, at most 1
+    assert cpu_share(k3, 1.0, reserved=0.01) == 0.33  # a sweep trial's own bundle comes off first
+    assert cpu_share(k3, 0.0) == 1.0  # a 0-CPU head: one CPU each, for the autoscaler to add
+    assert cpu_share(load_config(SMOKE, ["individual.num_cpus=0.25"]), 2.0) == 0.25  # as configured

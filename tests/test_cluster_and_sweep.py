@@ -36,13 +36,13 @@ def two_nodes():
 def test_individuals_spread_over_both_nodes(two_nodes, tmp_path):
     import ray
 
-    from edpc_ray.main import run_training
+    from edpc_ray.driver import run_training
 
     # 3 individuals x 0.5 CPU do not fit one 1-CPU node: Ray has to place them on both.
     summary = run_training(smoke_config(tmp_path, "individual.num_cpus=0.5"))
     assert len({n["NodeID"] for n in ray.nodes() if n["Alive"]}) == 2
-    assert len(set(summary["nodes"])) == 2
-    assert summary["n_agents"] == 6
+    assert len(set(summary.nodes)) == 2
+    assert summary.n_agents == 6
 
 
 def test_sweep_trials_are_named_child_runs_sized_by_their_own_population(ray_local, tmp_path):

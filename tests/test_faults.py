@@ -33,7 +33,7 @@ def _wait_for(predicate, timeout: float, what: str) -> None:
 def test_killed_individual_is_restored_and_the_run_completes(ray_local, tmp_path):
     import ray
 
-    from edpc_ray.main import run_training
+    from edpc_ray.driver import run_training
 
     config = smoke_config(tmp_path, "curriculum.stage_episodes=[320, 64]", "name=killtest")
     result: dict = {}
@@ -58,8 +58,8 @@ def test_killed_individual_is_restored_and_the_run_completes(ray_local, tmp_path
     assert not thread.is_alive()
     summary = result["summary"]
     assert Storage(str(run_dir)).load_json("controller.json")["finished_stages"] == [0, 1]
-    assert summary["n_agents"] == 6 and len(summary["test_rewards"]) == 3
-    assert pid_before not in summary["pids"]  # individual 1 finished the run in a new process
+    assert summary.n_agents == 6 and len(summary.test_rewards) == 3
+    assert pid_before not in summary.pids  # individual 1 finished the run in a new process
 
 
 def _cli(args: list[str], cwd: Path) -> subprocess.Popen:
@@ -138,7 +138,7 @@ def test_sigterm_marks_the_run_killed(tmp_path):
 
 
 def test_a_failure_after_the_mlflow_run_is_created_marks_it_failed(ray_local, tmp_path, monkeypatch):
-    from edpc_ray.main import run_training
+    from edpc_ray.driver import run_training
 
     config = smoke_config(tmp_path, "name=failtest")
 

@@ -99,7 +99,7 @@ def test_smoke_run_against_an_mlflow_server(ray_local, mlflow_server, tmp_path, 
     from safetensors.numpy import load
 
     from edpc_ray.config import load_config
-    from edpc_ray.main import run_training
+    from edpc_ray.driver import run_training
 
     url = mlflow_server
     monkeypatch.setenv("MLFLOW_TRACKING_URI", url)  # config.tracking_uri is "": the variable decides
@@ -109,18 +109,18 @@ def test_smoke_run_against_an_mlflow_server(ray_local, mlflow_server, tmp_path, 
     config = load_config(SMOKE, [f"storage_path={tmp_path / 'runs'}", "name=servertest"])
     assert config.tracking_uri == ""
     summary = run_training(config)
-    run_id = summary["run_id"]
+    run_id = summary.run_id
     from edpc_ray.tracking import ui_link
 
     link = ui_link(url, run_id)  # printed by train: the run's page in the model-training view
     assert link.startswith(f"{url}/#/experiments/") and link.endswith(f"/runs/{run_id}?workflowType=machine_learning")
-    assert summary["tracking_uri"] == url
+    assert summary.tracking_uri == url
     assert list(cwd.iterdir()) == []
 
     run = _get(url, f"{API}/runs/get", run_id=run_id)["run"]
     assert run["info"]["status"] == "FINISHED"
     metrics = {m["key"]: m["value"] for m in run["data"]["metrics"]}
-    assert metrics["test/mean_reward"] == pytest.approx(summary["best_test_reward"])
+    assert metrics["test/mean_reward"] == pytest.approx(summary.best_test_reward)
     params = {p["key"]: p["value"] for p in run["data"]["params"]}
     assert params["env.noise_rate"] == "3.0" and params["algorithm"] == "edpc"
     tags = {t["key"]: t["value"] for t in run["data"]["tags"]}
@@ -131,7 +131,7 @@ def test_smoke_run_against_an_mlflow_server(ray_local, mlflow_server, tmp_path, 
     assert exp["name"] == "servertest"
     assert exp["artifact_location"].startswith("mlflow-artifacts:"), exp
     assert run["info"]["artifact_uri"].startswith("mlflow-artifacts:"), run["info"]
-    assert summary["weights_artifact"].startswith("mlflow-artifacts:")
+    assert summary.weights_artifact.startswith("mlflow-artifacts:")
 
     history = _get(url, f"{API}/metrics/get-history", run_id=run_id, metric_key="train/true_reward")["metrics"]
     steps = [m["step"] for m in history]

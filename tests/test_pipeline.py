@@ -8,6 +8,8 @@ import torch
 from mlflow.tracking import MlflowClient
 from safetensors.numpy import load_file
 
+from edpc_ray.controller import Controller, RunSummary
+from edpc_ray.population import LocalPopulation
 from edpc_ray.storage import Storage
 from tests.conftest import smoke_config
 
@@ -15,7 +17,7 @@ pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 
 def _run(tmp, *overrides):
-    from edpc_ray.main import run_training
+    from edpc_ray.driver import run_training
 
     config = smoke_config(tmp, *overrides)
     return config, run_training(config)
@@ -25,9 +27,9 @@ def _agents(storage: Storage, k: int, name: str) -> list[dict[str, torch.Tensor]
     return storage.child(f"individual_{k}").load_torch(name)["state"]["agents"]
 
 
-def _check_lineage_is_bit_identical(summary: dict) -> None:
-    storage = Storage(summary["run_dir"])
-    record = summary["lineage"][1]
+def _check_lineage_is_bit_identical(summary: RunSummary) -> None:
+    storage = Storage(summary.run_dir)
+    record = summary.lineage[1]
     assert len(record["children"]) == 3
     for k, child in enumerate(record["children"]):
         start = _agents(storage, k, "stage_1_start.pt")
@@ -42,22 +44,22 @@ def _check_lineage_is_bit_identical(summary: dict) -> None:
 @pytest.mark.parametrize("algorithm", ["edpc", "epc"])
 def test_two_stage_run_ships_agents_bit_identical_and_logs_to_mlflow(ray_local, tmp_path, algorithm):
     _, summary = _run(tmp_path, f"algorithm={algorithm}")
-    assert summary["n_agents"] == 6
-    assert len(summary["test_rewards"]) == 3 and np.isfinite(summary["test_rewards"]).all()
+    assert summary.n_agents == 6
+    assert len(summary.test_rewards) == 3 and np.isfinite(summary.test_rewards).all()
     _check_lineage_is_bit_identical(summary)
     if algorithm == "epc":  # top-2 parents: children are pairings of the two best individuals
-        fits = summary["lineage"][1]["fitnesses"]
+        fits = summary.lineage[1]["fitnesses"]
         top = set(np.argsort(fits)[::-1][:2].tolist())
-        assert all(set(c["parents"]) <= top for c in summary["lineage"][1]["children"])
-        assert all(not any(slot) for c in summary["lineage"][1]["children"] for slot in c["replacements"])
+        assert all(set(c["parents"]) <= top for c in summary.lineage[1]["children"])
+        assert all(not any(slot) for c in summary.lineage[1]["children"] for slot in c["replacements"])
 
-    client = MlflowClient(summary["tracking_uri"])
-    run = client.get_run(summary["run_id"])
+    client = MlflowClient(summary.tracking_uri)
+    run = client.get_run(summary.run_id)
     assert run.info.status == "FINISHED"
     assert run.data.tags["algorithm"] == algorithm
     assert run.data.tags["noise_rate"] == "3.0"
     assert run.data.params["learner.variant"] == ("ra_maddpg" if algorithm == "edpc" else "a_maddpg")
-    assert run.data.metrics["test/mean_reward"] == pytest.approx(summary["best_test_reward"])
+    assert run.data.metrics["test/mean_reward"] == pytest.approx(summary.best_test_reward)
     history = client.get_metric_history(run.info.run_id, "train/N3/ind0/true_reward")
     assert [m.step for m in history] == [16, 32, 48, 64]  # one point per round of 16 games
     assert "evolution/N6/mutations" in run.data.metrics
@@ -68,40 +70,42 @@ def test_two_stage_run_ships_agents_bit_identical_and_logs_to_mlflow(ray_local, 
             "plots/learning_curve_N3.png", "plots/learning_curve_N6.png"} <= paths  # fmt: skip
     local = client.download_artifacts(run.info.run_id, "model/best_agents.safetensors", str(tmp_path))
     weights = load_file(local)
-    best = _agents(Storage(summary["run_dir"]), summary["best_individual"], "stage_1.pt")
+    best = _agents(Storage(summary.run_dir), summary.best_individual, "stage_1.pt")
     assert np.array_equal(weights["agent5/policy/head.weight"], best[5]["policy/head.weight"].numpy())
 
 
-def test_same_seed_same_lineage_and_validation(ray_local, tmp_path):
-    _, a = _run(tmp_path / "a", "seed=11")
-    _, b = _run(tmp_path / "b", "seed=11")
-    _, c = _run(tmp_path / "c", "seed=12")
-    assert a["lineage"] == b["lineage"]
-    assert a["validation"] == b["validation"]
-    assert a["test_rewards"] == b["test_rewards"]
-    assert a["validation"] != c["validation"]
+def test_parallel_ray_actors_decide_as_in_process_individuals(ray_local, tmp_path):
+    """Completion order never matters: the Ray run makes the decisions of the same run in this process (the
+    same-seed and different-seed properties themselves are unit tests: test_controller)."""
+    config, on_ray = _run(tmp_path / "ray", "seed=11")
+    storage = Storage(str(tmp_path / "local"))
+    local = Controller(config, LocalPopulation(config, storage.uri), storage).run()
+    assert on_ray.lineage == local.lineage
+    assert on_ray.validation == local.validation
+    assert on_ray.selection_fitness == local.selection_fitness
+    assert on_ray.test_rewards == local.test_rewards
 
 
 def test_reported_test_reward_is_not_the_choosing_reward_and_has_references(ray_local, tmp_path):
     _, summary = _run(tmp_path, "curriculum.stage_agents=[3]", "curriculum.stage_episodes=[32]")
-    assert summary["best_of"] == 3 and summary["n_agents"] == 3 and summary["excluded"] == []
-    fits = summary["selection_fitness"]
-    assert summary["best_individual"] == int(np.argmax(fits))  # chosen on the validation episodes ...
-    assert fits != summary["test_rewards"]  # ... and tested on other games
-    ref = summary["reference"]
+    assert summary.best_of == 3 and summary.n_agents == 3 and summary.excluded == []
+    fits = summary.selection_fitness
+    assert summary.best_individual == int(np.argmax(fits))  # chosen on the validation episodes ...
+    assert fits != summary.test_rewards  # ... and tested on other games
+    ref = summary.reference
     assert ref["random"] < -5 and ref["scripted"] > 50  # N = 3, measured in this run on the test games
-    expected = (summary["best_test_reward"] - ref["random"]) / (ref["scripted"] - ref["random"])
-    assert summary["fraction_of_scripted"] == pytest.approx(expected)
-    assert 0 < summary["test_stderr"] < 5
-    run = MlflowClient(summary["tracking_uri"]).get_run(summary["run_id"])
+    expected = (summary.best_test_reward - ref["random"]) / (ref["scripted"] - ref["random"])
+    assert summary.fraction_of_scripted == pytest.approx(expected)
+    assert 0 < summary.test_stderr < 5
+    run = MlflowClient(summary.tracking_uri).get_run(summary.run_id)
     assert run.data.tags["best_of"] == "3"
     assert run.data.metrics["test/scripted_reward"] == pytest.approx(ref["scripted"])
     assert run.data.metrics["test/fraction_of_scripted"] == pytest.approx(expected)
 
 
 def test_diverged_individuals_are_never_chosen_and_fail_the_run(ray_local, tmp_path):
+    from edpc_ray.driver import run_training
     from edpc_ray.evolution import NonFiniteError
-    from edpc_ray.main import run_training
 
     lrs = [f"learner.lr_{net}=1e30" for net in ("actor", "critic", "nature")]  # every weight becomes NaN
     config = smoke_config(tmp_path, "curriculum.stage_agents=[3]", "curriculum.stage_episodes=[64]", *lrs)
