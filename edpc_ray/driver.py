@@ -147,9 +147,9 @@ def check_storage(
                           "(set name= and storage_path= of the run)")  # fmt: skip
     try:
         storage, record = resume_point(config, resume)  # read once, its fields checked
-        done = len(record["finished_stages"])
-        for k in range(config.evolution.population_size) if done else ():
-            name = f"individual_{k}/stage_{done - 1}.pt"
+        last_index = len(record["finished_stages"]) - 1  # 0-based: its checkpoints are stage_<index>.pt
+        for k in range(config.evolution.population_size) if last_index >= 0 else ():
+            name = f"individual_{k}/stage_{last_index}.pt"
             try:
                 storage.load_torch(name)
             except Exception as err:  # CheckpointError, and whatever else torch.load raises
