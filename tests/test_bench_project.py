@@ -36,7 +36,7 @@ def test_baselines_project_one_stage_at_the_final_size():
 
 
 def test_unknown_config_names_the_known_ones():
-    with pytest.raises(SystemExit, match="known names: .*'paper'"):
+    with pytest.raises(SystemExit, match=r"known names: .*'paper'"):
         resolve_config("papr")
 
 
