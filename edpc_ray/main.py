@@ -375,6 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cli(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if not sys.stdout.isatty():  # a file or `ray job logs`: Ray prints its workers' line prefixes without colours
+        os.environ.setdefault("RAY_COLOR_PREFIX", "0")
     if args.command == "train" and not args.config and args.resume is None:
         args.config = str(Path(__file__).resolve().parent.parent / "configs" / "quickstart.yaml")
         if not Path(args.config).exists():

@@ -135,6 +135,7 @@ def test_sigterm_marks_the_run_killed(tmp_path):
     reader.join(timeout=10)
     run_id = re.search(r"\[edpc\] run (\w+):", "".join(out)).group(1)
     assert _mlflow(tmp_path).get_run(run_id).info.status == "KILLED", "".join(out)[-3000:]
+    assert "\x1b[" not in "".join(out)  # progress piped to a file: no ANSI colour codes
 
 
 def test_a_failure_after_the_mlflow_run_is_created_marks_it_failed(ray_local, tmp_path, monkeypatch):
