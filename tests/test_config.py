@@ -55,7 +55,7 @@ def test_paper_settings():
         (["algorithm=maddpg", "curriculum.enabled=true"], "curriculum.enabled=true contradicts algorithm=maddpg"),
         (["learner.lr_actor=1e400"], "learner.lr_actor must be a finite number"),
         (["learner.hidden=true"], "learner.hidden must be an integer"),
-        (["learner.gamma=2"], "learner.gamma must be <= 1"),
+        (["learner.gamma=2"], "learner.gamma must be in [0, 1]"),
         (["name=[a]"], "name must be a string"),
         (["curriculum.stage_agents=3"], "curriculum.stage_agents must be a list"),
         (["curriculum.stage_agents=[3, x]"], "curriculum.stage_agents[1] must be an integer"),

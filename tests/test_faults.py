@@ -185,5 +185,5 @@ def test_bad_config_fails_with_the_dotted_path_before_anything_starts(tmp_path):
         cwd=tmp_path, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert proc.returncode == 2
-    assert "evolution.mutation_prob must be in [0.0, 1.0]" in proc.stderr
+    assert "evolution.mutation_prob must be in [0, 1]" in proc.stderr
     assert not (tmp_path / "mlflow.db").exists() and "Started a local Ray" not in proc.stderr

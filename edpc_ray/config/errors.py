@@ -27,6 +27,16 @@ def _dotted(loc: tuple[Any, ...]) -> str:
     return "".join(f"[{part}]" if isinstance(part, int) else f".{part}" for part in loc).lstrip(".")
 
 
+def _range(model: type[BaseModel] | None, name: Any) -> str:
+    """``in [0, 1]`` / ``in (0, 1]`` for a field bounded on both sides, else "" (the one violated bound is named)."""
+    field = model.model_fields.get(name) if model is not None and isinstance(name, str) else None
+    bounds = {a: getattr(m, a) for m in (field.metadata if field else ()) for a in ("ge", "gt", "le", "lt")
+              if getattr(m, a, None) is not None}  # fmt: skip
+    lo = ("[", bounds["ge"]) if "ge" in bounds else ("(", bounds["gt"]) if "gt" in bounds else None
+    hi = ("]", bounds["le"]) if "le" in bounds else (")", bounds["lt"]) if "lt" in bounds else None
+    return f"in {lo[0]}{lo[1]}, {hi[1]}{hi[0]}" if lo and hi else ""
+
+
 def _one_error(error: Any, prefix: tuple[str, ...], sections: dict[str, type[BaseModel]]) -> str:
     """One pydantic error (``ValidationError.errors()`` item) in our words, naming its dotted path."""
     loc, kind, ctx, got = (*prefix, *error["loc"]), error["type"], error.get("ctx") or {}, error.get("input")
@@ -40,7 +50,8 @@ def _one_error(error: Any, prefix: tuple[str, ...], sections: dict[str, type[Bas
         allowed = re.findall(r"'([^']*)'", ctx["expected"])
         return f"{path} must be one of {', '.join(allowed)}; got {got!r}"
     if kind in _BOUNDS:
-        return f"{path} must be {_BOUNDS[kind]} {next(iter(ctx.values()))}, got {got!r}"
+        allowed = _range(sections.get(section), loc[-1]) or f"{_BOUNDS[kind]} {next(iter(ctx.values()))}"
+        return f"{path} must be {allowed}, got {got!r}"
     if kind in _KINDS:
         return f"{path} {_KINDS[kind]}, got {got!r}"
     if kind == "value_error":  # our validators and GameConfig's name their fields themselves
