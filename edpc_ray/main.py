@@ -233,7 +233,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     from edpc_ray.config import config_from_dict, parse_overrides
     from edpc_ray.policy import load_agent_set, network_of
-    from edpc_ray.zero_shot import format_rows, game_for, record_episode, score_agent_set
+    from edpc_ray.zero_shot import format_rows, game_for, record_episode, score_agent_set, write_zero_shot
 
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
@@ -270,6 +270,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     except ValueError as err:
         raise ConfigError(str(err)) from err
     print(format_rows(rows))
+    if args.record:
+        print(f"record: {write_zero_shot(args.record, rows, source, k, game.noise_rate, args.rewards)}")
     if args.video:
         path, reward = record_episode(agents, game.with_agents(sizes[0]), args.video, seed=args.seed)
         print(f"video: {path} (one episode at N={sizes[0]}, mean true reward {reward:.2f} per agent)")
@@ -365,6 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--rewards", choices=("true", "noisy"), default="true", help="score true r or received")
     evaluate.add_argument("--seed", type=int, default=0, help="seed of the games and the agents' sampling")
     evaluate.add_argument("--threads", type=int, default=1, help="torch threads")
+    evaluate.add_argument("--record", metavar="PATH.json", help="write the rows (report: results/<name>/zero_shot/)")
     evaluate.add_argument("--video", metavar="PATH.gif", help="write an animated GIF of one episode at the first N")
     evaluate.set_defaults(func=cmd_evaluate)
     check = sub.add_parser("check", help="validate a config and take one tiny step (no Ray)")

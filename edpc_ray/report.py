@@ -251,7 +251,23 @@ def _commits(records: list[dict[str, Any]]) -> str:
     return f"commits: {', '.join(shas)}" + (f" ({dirty} records from a modified work tree)" if dirty else "")
 
 
-def render_markdown(records: list[dict[str, Any]], figures: list[str]) -> str:
+def zero_shot_table(folder: str | Path) -> str:
+    """The ``evaluate --record`` files in ``<folder>/zero_shot/``: a saved set's score at each N, with references."""
+    import json
+
+    lines = ["| set | σ | N | learned ± s.e. | random | scripted | fraction |", "|---|---|---|---|---|---|---|"]
+    for path in sorted((Path(folder) / "zero_shot").glob("*.json")):
+        z = json.loads(path.read_text())
+        if not isinstance(z, dict) or z.get("schema") != "edpc_ray.zero_shot/1":
+            continue
+        for r in z["rows"]:
+            lines.append(f"| {path.stem} ({z['set_size']} agents) | {z['noise_rate']:g} | {r['n_agents']} | "
+                         f"{_num(r['learned'])} ± {_num(r['learned_stderr'])} | {_num(r['random'])} | "
+                         f"{_num(r['scripted'])} | {_num(r['fraction_of_scripted'])} |")  # fmt: skip
+    return "\n".join(lines) if len(lines) > 2 else "_no zero-shot records (`evaluate --record`)_"
+
+
+def render_markdown(records: list[dict[str, Any]], figures: list[str], zero_shot: str = "") -> str:
     """The report's markdown: tables and figure links (relative to the report's folder)."""
     parts = [
         "## Table I: robustness (noise-free test reward of the chosen set)\n",
@@ -269,6 +285,16 @@ def render_markdown(records: list[dict[str, Any]], figures: list[str]) -> str:
         " episodes per individual, moving average within each stage; band: ± one standard deviation over seeds;"
         " dotted: stage boundaries.\n",
         *(f"![Fig. 3, N = {f.split('_N')[1].split('.')[0]}]({f})\n" for f in figures),
+        *(
+            [
+                "## Zero-shot scale-up\n",
+                "A saved set at larger N (game agent i is set agent i mod K), noise-free, with"
+                " random and scripted on the same games (`evaluate --record`).\n",
+                zero_shot,
+            ]
+            if zero_shot
+            else []
+        ),
         "## Runs\n",
         f"{len(records)} records; {_commits(records)}.\n",
         _schedules(records),
@@ -291,6 +317,6 @@ def render_report(results: str | Path, out: str | Path, window: float = 1000) ->
             written[name[:-4]] = plot_fig3(records, n, out / name, window)
             figures.append(name)
     md = out / "report.md"
-    md.write_text(render_markdown(records, figures))
+    md.write_text(render_markdown(records, figures, zero_shot_table(results)))
     written = {"markdown": md, **written}
     return written

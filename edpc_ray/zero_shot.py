@@ -83,6 +83,23 @@ def format_rows(rows: list[ZeroShotRow]) -> str:
     return "\n".join(lines)
 
 
+ZERO_SHOT_SCHEMA = "edpc_ray.zero_shot/1"
+
+
+def write_zero_shot(path: str | Path, rows: list[ZeroShotRow], source: str, k: int, sigma: float, rewards: str) -> Path:
+    """Write ``evaluate``'s rows as a JSON record (``report --results`` reads ``<results>/zero_shot/*.json``)."""
+    import json
+
+    record = {
+        "schema": ZERO_SHOT_SCHEMA, "source": source, "set_size": k, "noise_rate": sigma, "rewards": rewards,
+        "rows": [{**dataclasses.asdict(r), "fraction_of_scripted": r.fraction_of_scripted} for r in rows],
+    }  # fmt: skip
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=1) + "\n")
+    return path
+
+
 def record_episode(
     agents: list[AgentWeights], game: GameConfig, path: str | Path, seed: int = 0, fps: int = 10
 ) -> tuple[Path, float]:

@@ -156,3 +156,21 @@ def test_cli_evaluate_an_mlflow_run(
     assert main.cli(["evaluate", "--run", "0" * 32, "--set", f"tracking_uri={uri}"]) == 2
     assert f"no MLflow run '{'0' * 32}'" in capsys.readouterr().err
     assert np.isfinite(float(out.split("mean true reward ")[1].split()[0]))
+
+
+def test_cli_evaluate_records_rows_that_the_report_renders(
+    trained: tuple[Individual, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from edpc_ray.report import zero_shot_table
+
+    _, path = trained
+    record = tmp_path / "results" / "zero_shot" / "set3.json"
+    argv = ["evaluate", "--weights", str(path), "--agents", "3,6", "--episodes", "8", "--record", str(record),
+            "--set", "env.episode_length=12"]  # fmt: skip
+    assert main.cli(argv) == 0
+    printed = [line.split() for line in capsys.readouterr().out.splitlines() if line.split()[:1] in (["3"], ["6"])]
+    table = zero_shot_table(tmp_path / "results").splitlines()
+    assert len(table) == 4 and table[2].startswith("| set3 (3 agents) | 0 | 3 | ")
+    for row, line in zip(printed, table[2:], strict=True):  # the report shows the numbers evaluate printed
+        assert f"| {row[0]} | {row[1]} ± {row[3]} | {row[4]} | {row[5]} |" in line
+    assert zero_shot_table(tmp_path / "nothing").startswith("_no zero-shot records")
