@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from edpc_ray.results import load_records
+from edpc_ray.results import ZERO_SHOT_SCHEMA, load_records
 
 # The paper's numbers (Table I: robustness evaluation; Table II: ablations at N = 12), transcribed from
 # "Scalable Robust Multi-Agent Reinforcement Learning for Model Uncertainty", section V-C, Tables I and II.
@@ -258,7 +258,7 @@ def zero_shot_table(folder: str | Path) -> str:
     lines = ["| set | σ | N | learned ± s.e. | random | scripted | fraction |", "|---|---|---|---|---|---|---|"]
     for path in sorted((Path(folder) / "zero_shot").glob("*.json")):
         z = json.loads(path.read_text())
-        if not isinstance(z, dict) or z.get("schema") != "edpc_ray.zero_shot/1":
+        if not isinstance(z, dict) or z.get("schema") != ZERO_SHOT_SCHEMA:
             continue
         for r in z["rows"]:
             lines.append(f"| {path.stem} ({z['set_size']} agents) | {z['noise_rate']:g} | {r['n_agents']} | "

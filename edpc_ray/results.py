@@ -20,6 +20,7 @@ from typing import Any
 from edpc_ray.config import RunConfig
 
 SCHEMA = 1
+ZERO_SHOT_SCHEMA = "edpc_ray.zero_shot/1"  # evaluate --record files in <results>/<name>/zero_shot/
 REPO = Path(__file__).resolve().parent.parent
 
 

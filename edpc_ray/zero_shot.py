@@ -21,6 +21,7 @@ from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import GameConfig
 from edpc_ray.individual import Individual
 from edpc_ray.policy import AgentSetPolicy, AgentWeights, fit_to_game, network_of
+from edpc_ray.results import ZERO_SHOT_SCHEMA
 from edpc_ray.seeding import derive_seed
 
 
@@ -81,9 +82,6 @@ def format_rows(rows: list[ZeroShotRow]) -> str:
         lines.append(f"{r.n_agents:>4}  {learned:>18}  {r.random:9.2f}  {r.scripted:9.2f}  "
                      f"{100 * r.fraction_of_scripted:15.0f}%")  # fmt: skip
     return "\n".join(lines)
-
-
-ZERO_SHOT_SCHEMA = "edpc_ray.zero_shot/1"
 
 
 def write_zero_shot(path: str | Path, rows: list[ZeroShotRow], source: str, k: int, sigma: float, rewards: str) -> Path:
