@@ -16,7 +16,7 @@ from torch import Tensor
 
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import FoodCollection, GameConfig
-from edpc_ray.learner import AgentSetLearner
+from edpc_ray.learner import AgentSetLearner, lr_scale
 from edpc_ray.policies import scripted_actions, uniform_actions
 from edpc_ray.replay import Replay
 from edpc_ray.rollout import Episode, Policy
@@ -129,6 +129,9 @@ class Individual:
             return []
         losses = []
         while self._pending >= cfg.update_every:
+            if cfg.lr_decay_updates:  # a function of the stage's update count, so a restored run continues it
+                self.learner.set_lr_scale(lr_scale(self.updates, cfg.lr_decay_start, cfg.lr_decay_updates,
+                                                   cfg.lr_final))  # fmt: skip
             s = self.learner.update(self.replay.sample(cfg.batch_size))
             losses.append((s.critic_loss, s.actor_loss, s.nature_loss))
             self._pending -= cfg.update_every

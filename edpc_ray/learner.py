@@ -99,6 +99,14 @@ class UpdateStats:
     nature_mean: float  # mean predicted reward r^ (nan without a nature actor)
 
 
+def lr_scale(updates: int, start: int, length: int, final: float) -> float:
+    """The learning-rate multiplier after ``updates`` updates of a stage: 1 until ``start``, then linear down to
+    ``final`` over ``length`` updates, and ``final`` after that; always 1 when ``length`` is 0 (constant rates)."""
+    if length <= 0 or updates <= start:
+        return 1.0
+    return max(final, 1.0 - (1.0 - final) * (updates - start) / length)
+
+
 def polyak_update(online: nn.Module, target: nn.Module, tau: float) -> None:
     """target <- (1 - tau) target + tau online."""
     with torch.no_grad():
@@ -153,6 +161,15 @@ class AgentSetLearner(nn.Module):
         }
         if self.nature is not None:
             self.optimizers["nature"] = make_adam(self.nature.parameters(), config.lr_nature)
+
+    def base_lr(self, role: str) -> float:
+        return {"policy": self.config.lr_actor, "critic": self.config.lr_critic, "nature": self.config.lr_nature}[role]
+
+    def set_lr_scale(self, scale: float) -> None:
+        """Every optimiser's learning rate = its configured rate x ``scale`` (the schedule of ``lr_scale``)."""
+        for role, optimizer in self.optimizers.items():
+            for group in optimizer.param_groups:
+                group["lr"] = self.base_lr(role) * scale
 
     def roles(self) -> Iterator[tuple[str, nn.Module, nn.Module]]:
         """(role, online, target) of every network this variant has."""
@@ -272,7 +289,7 @@ class AgentSetLearner(nn.Module):
             for key, p in self._named_stacked().items():
                 p.copy_(torch.stack([s[key] for s in states]).to(p.device, p.dtype))
         for role, optimizer in self.optimizers.items():
-            self.optimizers[role] = type(optimizer)(getattr(self, role).parameters(), **optimizer.defaults)
+            self.optimizers[role] = make_adam(getattr(self, role).parameters(), self.base_lr(role))
 
     def _named_stacked(self) -> dict[str, nn.Parameter]:
         out: dict[str, nn.Parameter] = {}

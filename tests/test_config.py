@@ -140,6 +140,11 @@ def test_repro_record_config_still_matches():
     paths = ("tracking_uri", "storage_path", "results_dir")
     ours = {k: v for k, v in json.loads(json.dumps(c.to_dict())).items() if k not in paths}
     ours["individual"]["num_cpus"] = stored["individual"]["num_cpus"]  # set by the sweep per trial (its CPU share)
+    defaults = json.loads(json.dumps(type(c)().to_dict()))
+    for section, fields in ours.items():  # fields added since the records were made: at their defaults
+        if isinstance(fields, dict):
+            for key in set(fields) - set(stored[section]):
+                assert fields.pop(key) == defaults[section][key], f"{section}.{key}"
     assert ours == {k: v for k, v in stored.items() if k not in paths}
 
 

@@ -11,6 +11,7 @@ import torch
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import GameConfig, observe
 from edpc_ray.individual import Individual, TrainReport
+from edpc_ray.learner import lr_scale
 
 TIMING_FIELDS = {"wall_s", "env_steps_per_s", "updates_per_s"}
 SMALL = {"hidden": 16, "batch_size": 64, "warmup_transitions": 256, "update_every": 50, "replay_capacity": 20_000}
@@ -178,3 +179,23 @@ def test_same_seed_gives_the_pinned_numbers() -> None:
     assert scripted.shape == random.shape == (5, 3)
     assert tuple(scripted[0]) == pytest.approx(PINNED_SCRIPTED_FIRST, rel=1e-6)
     assert tuple(random[0]) == pytest.approx(PINNED_RANDOM_FIRST, rel=1e-6)
+
+
+def test_lr_decay_follows_the_stage_updates_and_survives_a_restore() -> None:
+    learner = LearnerConfig(**{**SMALL, "lr_decay_start": 4, "lr_decay_updates": 16, "lr_final": 0.25})
+
+    def make() -> Individual:
+        return Individual(GameConfig(n_agents=3, noise_rate=1.0), learner, IndividualConfig(n_envs=8), seed=5)
+
+    def scales(ind: Individual) -> list[float]:
+        return [o.param_groups[0]["lr"] / ind.learner.base_lr(r) for r, o in ind.learner.optimizers.items()]
+
+    ind = make()
+    ind.train(40)  # 6 updates after the warm-up: inside the decay
+    assert 4 < ind.updates < 20 and scales(ind) == pytest.approx([lr_scale(ind.updates - 1, 4, 16, 0.25)] * 3)
+    twin = make()
+    twin.restore(copy.deepcopy(ind.checkpoint()))  # the schedule reads the restored update count
+    twin.train(8)
+    assert scales(twin) == pytest.approx([lr_scale(twin.updates - 1, 4, 16, 0.25)] * 3)
+    ind.train(64)
+    assert ind.updates > 20 and scales(ind) == pytest.approx([0.25] * 3)  # past the decay's end

@@ -16,6 +16,7 @@ from edpc_ray.learner import (
     AgentSetLearner,
     clip_grad_norm_per_agent,
     cpu_flags,
+    lr_scale,
     native_bf16,
     polyak_update,
     resolve_dtype,
@@ -318,3 +319,23 @@ def test_per_agent_loop_reference_is_the_same_update(variant: str, monkeypatch: 
         for role, online, _ in stacked.roles():
             for (name, p), q in zip(online.named_parameters(), nets[role].parameters(), strict=True):
                 torch.testing.assert_close(q[0], p[k], atol=1e-5, rtol=1e-5, msg=f"agent {k} {role}/{name}")
+
+
+def test_lr_scale_is_constant_then_linear_then_final() -> None:
+    assert [lr_scale(u, 100, 0, 0.1) for u in (0, 200, 10**6)] == [1.0, 1.0, 1.0]  # length 0: constant
+    assert lr_scale(100, 100, 50, 0.1) == 1.0
+    assert lr_scale(125, 100, 50, 0.1) == pytest.approx(0.55)
+    assert lr_scale(150, 100, 50, 0.1) == pytest.approx(0.1)
+    assert lr_scale(10**6, 100, 50, 0.1) == pytest.approx(0.1)
+
+
+def test_set_lr_scale_scales_every_optimiser_and_reload_restarts_at_the_configured_rates() -> None:
+    learner = _learner(lr_actor=3e-3, lr_critic=1e-2, lr_nature=2e-2)
+    learner.set_lr_scale(0.5)
+    assert {r: o.param_groups[0]["lr"] for r, o in learner.optimizers.items()} == pytest.approx(
+        {"policy": 1.5e-3, "critic": 5e-3, "nature": 1e-2}
+    )
+    learner.load_agent_states([learner.agent_state(k) for k in range(N_AGENTS)])  # a new stage: new optimisers
+    assert {r: o.param_groups[0]["lr"] for r, o in learner.optimizers.items()} == pytest.approx(
+        {"policy": 3e-3, "critic": 1e-2, "nature": 2e-2}
+    )

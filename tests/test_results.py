@@ -194,6 +194,12 @@ def test_sweep_skips_points_whose_record_exists(records_dir, capsys):
     assert config_differences(other, json.loads((records_dir / "edpc-sigma3-N6-seed0.json").read_text())) == [
         "curriculum.stage_episodes"
     ]
+    # a field the code gained after a record was made: the record ran with its default
+    record = json.loads((records_dir / "edpc-sigma3-N6-seed0.json").read_text())
+    del record["config"]["learner"]["lr_decay_updates"]
+    assert config_differences(config, record) == []
+    changed = load_config(SMOKE, [*sets, "curriculum.stage_episodes=[64, 64]", "learner.lr_decay_updates=10"])
+    assert config_differences(changed, record) == ["learner.lr_decay_updates"]
 
 
 @pytest.mark.ray

@@ -100,6 +100,13 @@ class LearnerConfig(_Section):
     nature_reward: NatureReward = Field(
         "online", description="which Nat gives the critic target's reward (eq. 11): online | target (Nat')"
     )
+    lr_decay_start: Int = Field(
+        0, ge=0, description="updates of a stage after which every learning rate decays linearly (see lr_decay_updates)"
+    )
+    lr_decay_updates: Int = Field(
+        0, ge=0, description="length of that linear decay in updates (0: constant learning rates)"
+    )
+    lr_final: float = Field(0.1, gt=0, le=1, description="what the decay multiplies each learning rate by at its end")
     replay_capacity: Int = Field(1_000_000, gt=0, description="transitions (joint steps of one game)")
     dtype: Dtype = Field(
         "auto", description="auto (bf16 where native: CUDA, avx512_bf16 or AMX; else fp32) | float32 | bfloat16"
