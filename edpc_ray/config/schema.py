@@ -295,6 +295,17 @@ class RunConfig(_Section):
             raise ValueError(
                 f"evolution.top_n ({ev.top_n}) must be <= evolution.population_size ({ev.population_size})"
             )
+        lr, b = self.learner, self.individual.n_envs
+        if lr.warmup_transitions > lr.replay_capacity:
+            raise ValueError(
+                f"learner.warmup_transitions ({lr.warmup_transitions}) must be <= learner.replay_capacity "
+                f"({lr.replay_capacity}): the replay would never hold enough transitions for a first update"
+            )
+        if lr.replay_capacity < b:
+            raise ValueError(
+                f"learner.replay_capacity ({lr.replay_capacity}) must be >= individual.n_envs ({b}): one step of "
+                "the B games stores B transitions"
+            )
         if not self.learner.attention and self.curriculum.enabled and len(self.curriculum.stage_agents) > 1:
             raise ValueError(
                 f"learner.variant={self.learner.variant!r} has MLP networks that exist only for a fixed N: "
