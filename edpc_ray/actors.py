@@ -27,13 +27,16 @@ from edpc_ray.storage import Storage
 
 def cpu_share(config: RunConfig, total_cpus: float, reserved: float = 0.0) -> float:
     """Ray CPUs per individual, the one formula: ``individual.num_cpus``, else (0 = auto) an equal split of the
-    cluster's ``total_cpus`` less ``reserved`` (a sweep trial's own bundle), rounded down to 0.01 and at most 1;
+    cluster's ``total_cpus`` less ``reserved`` (a sweep trial's own bundle), rounded down to 0.01 and at most
+    1 - ``reserved``;
     1 on a cluster with no CPU yet (a 0-CPU head whose autoscaler adds nodes for the pending actors)."""
     if config.individual.num_cpus > 0:
         return config.individual.num_cpus
     if total_cpus <= 0:
         return 1.0
-    return math.floor(min(1.0, (total_cpus - reserved) / config.evolution.population_size) * 100) / 100
+    # at most 1 - reserved: a K = 1 trial's bundles then sum to one CPU, so two baselines run at once on 2 CPUs
+    most = 1.0 - reserved
+    return math.floor(min(most, (total_cpus - reserved) / config.evolution.population_size) * 100) / 100
 
 
 def individual_cpus(config: RunConfig) -> float:

@@ -146,7 +146,7 @@ def test_each_trial_reserves_its_own_population():
     base = resolved_base(load_config(SMOKE))
     edpc, maddpg = point_config(base, {"seed": 1}), point_config(base, {"algorithm": "maddpg", "seed": 0})
     assert _bundles(edpc, 2.0) == [{"CPU": 0.01}] + [{"CPU": 0.66}] * 3  # K = 3
-    assert _bundles(maddpg, 2.0) == [{"CPU": 0.01}, {"CPU": 1.0}]  # K = 1, not the base's 3
+    assert _bundles(maddpg, 2.0) == [{"CPU": 0.01}, {"CPU": 0.99}]  # K = 1, not the base's 3: two fit on 2 CPUs
     assert _bundles(maddpg, 0.0) == [{"CPU": 0.01}, {"CPU": 1.0}]  # a 0-CPU head: the autoscaler adds a node
     assert trial_name(maddpg, {"algorithm": "maddpg", "seed": 0}) == "maddpg-sigma3-seed0"
     assert trial_name(edpc, {"evolution.population_size": 5, "seed": 1}) == "edpc-sigma3-seed1-population_size=5"
