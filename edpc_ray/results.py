@@ -61,8 +61,8 @@ def config_differences(config: RunConfig, record: dict[str, Any]) -> list[str]:
     """Dotted fields (of those that change a result) where ``config`` and the record's config differ."""
     ours = _flat({k: v for k, v in config.to_dict().items() if k in SCIENCE_SECTIONS})
     theirs = _flat({k: v for k, v in record.get("config", {}).items() if k in SCIENCE_SECTIONS})
-    # a field added to the code after the record was made ran as its default then: a config that leaves it at
-    # the default is the record's config
+    # a field added to the code after the record was made ran as its default then (so a new field's default must
+    # be the behaviour from before it existed, and stay so): a config that leaves it at the default matches
     defaults = _flat({k: v for k, v in type(config)().to_dict().items() if k in SCIENCE_SECTIONS})
     theirs = {**{k: v for k, v in defaults.items() if k not in theirs and k in ours}, **theirs}
     return sorted(k for k in ours.keys() | theirs.keys() if ours.get(k) != theirs.get(k))
