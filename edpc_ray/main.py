@@ -197,6 +197,17 @@ def cmd_report(args: argparse.Namespace) -> int:
             return 2
         print(written["markdown"].read_text(), end="")
         print("\nwrote: " + ", ".join(str(p) for p in written.values()))
+        if args.readme:
+            from edpc_ray.report import update_readme
+
+            readme = Path(args.readme)
+            figures = [os.path.relpath(p, readme.parent) for k, p in written.items() if k != "markdown"]
+            try:
+                changed = update_readme(readme, args.results, figures)
+            except (OSError, ValueError) as err:
+                print(f"report: --readme: {err}", file=sys.stderr)
+                return 2
+            print(f"{readme}: results block {'rewritten' if changed else 'already up to date'}")
         return 0
     from edpc_ray.evaluate import format_table, plot_noise_curves
     from edpc_ray.tracking import finished_runs, resolve_tracking_uri
@@ -345,6 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--sweep", metavar="SWEEP_ID", help="only that sweep's runs; the plot goes to its MLflow run")
     report.add_argument("--results", metavar="DIR", help="render from the run records in DIR (results/<name>)")
     report.add_argument("--out", metavar="DIR", help="with --results: output folder (default DIR/report)")
+    report.add_argument("--readme", nargs="?", const="README.md", metavar="FILE",
+                        help="with --results: rewrite FILE's generated results block (default README.md)")
     report.add_argument("--window", type=int, default=1000, help="Fig. 3 moving average, episodes (paper: 1e3)")
     report.set_defaults(func=cmd_report)
     evaluate = sub.add_parser(

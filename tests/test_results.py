@@ -18,6 +18,8 @@ from edpc_ray.report import (
     PAPER_TABLE_I,
     mean_stderr,
     moving_average,
+    readme_block,
+    readme_markers,
     render_report,
     smooth_run,
     table_i,
@@ -161,6 +163,37 @@ def test_report_command_renders_from_records_alone(records_dir, tmp_path, capsys
     ].read_text()
     assert cli(["report", "--results", str(tmp_path / "missing")]) == 2
     assert "no results folder" in capsys.readouterr().err
+
+
+def test_report_readme_rewrites_only_the_marked_block(records_dir, tmp_path, capsys):
+    from edpc_ray.main import cli
+
+    begin, end = readme_markers(records_dir)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# Title\n\nbefore\n{begin}\nstale table\n{end}\nafter\n")
+    args = ["report", "--results", str(records_dir), "--out", str(tmp_path / "out"), "--readme", str(readme)]
+    assert cli(args) == 0 and "results block rewritten" in capsys.readouterr().out
+    text = readme.read_text()
+    assert text.startswith(f"# Title\n\nbefore\n{begin}\n**Table I**") and text.endswith(f"{end}\nafter\n")
+    assert "stale table" not in text and table_i(load_records(records_dir)) in text
+    assert "](out/fig3_N12.png)" in text  # figure links relative to the README
+    assert cli(args) == 0 and "already up to date" in capsys.readouterr().out and readme.read_text() == text
+    readme.write_text("no markers\n")
+    assert cli(args) == 2 and "must hold the lines" in capsys.readouterr().err
+    assert readme.read_text() == "no markers\n"
+
+
+def test_the_readme_results_block_is_the_report_of_the_committed_records():
+    """README's Results tables are the committed records' report (after adding records: report --readme)."""
+    root = SMOKE.parent.parent
+    text = (root / "README.md").read_text()
+    begin, end = readme_markers("results/repro")
+    block = text.split(begin + "\n", 1)[1].split(end, 1)[0]
+    pngs = sorted((root / "results/repro/report").glob("fig3_N*.png"), key=lambda p: int(p.stem.split("_N")[1]))
+    figures = [f"results/repro/report/{p.name}" for p in pngs]
+    assert block == readme_block(load_records(root / "results" / "repro"), figures), (
+        "README.md's results block is stale: python -m edpc_ray.main report --results results/repro --readme"
+    )
 
 
 def test_mean_stderr_moving_average_and_curve_compression():
