@@ -288,7 +288,7 @@ class AgentSetLearner(nn.Module):
         with torch.no_grad():
             for key, p in self._named_stacked().items():
                 p.copy_(torch.stack([s[key] for s in states]).to(p.device, p.dtype))
-        for role, optimizer in self.optimizers.items():
+        for role in self.optimizers:
             self.optimizers[role] = make_adam(getattr(self, role).parameters(), self.base_lr(role))
 
     def _named_stacked(self) -> dict[str, nn.Parameter]:

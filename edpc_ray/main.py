@@ -356,8 +356,13 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--sweep", metavar="SWEEP_ID", help="only that sweep's runs; the plot goes to its MLflow run")
     report.add_argument("--results", metavar="DIR", help="render from the run records in DIR (results/<name>)")
     report.add_argument("--out", metavar="DIR", help="with --results: output folder (default DIR/report)")
-    report.add_argument("--readme", nargs="?", const="README.md", metavar="FILE",
-                        help="with --results: rewrite FILE's generated results block (default README.md)")
+    report.add_argument(
+        "--readme",
+        nargs="?",
+        const="README.md",
+        metavar="FILE",
+        help="with --results: rewrite FILE's generated results block (default README.md)",
+    )
     report.add_argument("--window", type=int, default=1000, help="Fig. 3 moving average, episodes (paper: 1e3)")
     report.set_defaults(func=cmd_report)
     evaluate = sub.add_parser(

@@ -56,10 +56,14 @@ def test_paper_settings():
         (["learner.lr_actor=1e400"], "learner.lr_actor must be a finite number"),
         (["learner.hidden=true"], "learner.hidden must be an integer"),
         (["learner.gamma=2"], "learner.gamma must be in [0, 1]"),
-        (["learner.warmup_transitions=2000", "learner.replay_capacity=1000"],
-         "learner.warmup_transitions (2000) must be <= learner.replay_capacity (1000)"),
-        (["learner.replay_capacity=16", "learner.warmup_transitions=0", "individual.n_envs=32"],
-         "learner.replay_capacity (16) must be >= individual.n_envs (32)"),
+        (
+            ["learner.warmup_transitions=2000", "learner.replay_capacity=1000"],
+            "learner.warmup_transitions (2000) must be <= learner.replay_capacity (1000)",
+        ),
+        (
+            ["learner.replay_capacity=16", "learner.warmup_transitions=0", "individual.n_envs=32"],
+            "learner.replay_capacity (16) must be >= individual.n_envs (32)",
+        ),
         (["learner.lr_final=0"], "learner.lr_final"),
         (["name=[a]"], "name must be a string"),
         (["curriculum.stage_agents=3"], "curriculum.stage_agents must be a list"),
