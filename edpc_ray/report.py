@@ -267,6 +267,11 @@ def zero_shot_table(folder: str | Path) -> str:
     return "\n".join(lines) if len(lines) > 2 else "_no zero-shot records (`evaluate --record`)_"
 
 
+def _figure_links(figures: list[str]) -> list[str]:
+    """Markdown image links of Fig. 3's PNGs (``.../fig3_N<n>.png``, as the markdown file sees them)."""
+    return [f"![Fig. 3, N = {f.split('_N')[-1].split('.')[0]}]({f})\n" for f in figures]
+
+
 def render_markdown(records: list[dict[str, Any]], figures: list[str], zero_shot: str = "") -> str:
     """The report's markdown: tables and figure links (relative to the report's folder)."""
     parts = [
@@ -284,7 +289,7 @@ def render_markdown(records: list[dict[str, Any]], figures: list[str], zero_shot
         "Noise-free reward of the training episodes (mean over a run's individuals; exploration on) against"
         " episodes per individual, moving average within each stage; band: ± one standard deviation over seeds;"
         " dotted: stage boundaries.\n",
-        *(f"![Fig. 3, N = {f.split('_N')[1].split('.')[0]}]({f})\n" for f in figures),
+        *_figure_links(figures),
         *(
             [
                 "## Zero-shot scale-up\n",
@@ -340,7 +345,7 @@ def readme_block(records: list[dict[str, Any]], figures: list[str]) -> str:
         table_ii(records),
         "**Fraction of the way from random to scripted:**\n",
         fraction_table(records),
-        *(f"![Fig. 3, N = {f.split('_N')[-1].split('.')[0]}]({f})\n" for f in figures),
+        *_figure_links(figures),
     ]
     return "\n".join(p.rstrip("\n") + "\n" for p in parts)
 
