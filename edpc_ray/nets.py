@@ -194,25 +194,29 @@ class ObsEncoder(nn.Module):
         return self.encode(self.self_embed(self_in), foods, others)
 
     def encode(self, self_pre: Tensor, foods: Tensor, others: Tensor) -> Tensor:
-        """From the self embedding's pre-activation [O, *S, H]; entities [O, *S, E, F] or shared [*S, E, F]
-        -> [O, *S, H]."""
+        """From the self embedding's pre-activation [O, *S, H] (consumed: relu'd in place); entities
+        [O, *S, E, F] or shared [*S, E, F] -> [O, *S, H]."""
         owners, hidden = self_pre.shape[0], self_pre.shape[-1]
-        s = F.relu(self_pre.reshape(owners, -1, hidden))  # [O, S, H]
+        s = F.relu(self_pre.reshape(owners, -1, hidden), inplace=True)  # [O, S, H]
         fa, oa = self.food_attention, self.other_attention
         # both attentions' queries in one matmul: [O, S, heads * (3 + 5)]
         q = torch.baddbmm(
             torch.cat([fa.query.bias, oa.query.bias], -1).unsqueeze(1),
             s, torch.cat([fa.query.weight, oa.query.weight], -1),
         )  # fmt: skip
-        parts = [s]
-        for attention, q_part, entities in ((fa, q[..., : fa.width], foods), (oa, q[..., fa.width :], others)):
-            if entities.shape[-2] == 0:  # a game of one agent has no others
-                parts.append(s.new_zeros(s.shape))
+        # the 3H -> H output layer on [s, food context, other context] as three H -> H products accumulated in
+        # place: no [O, S, 3H] concatenation is written, and its gradient needs no split
+        w = self.out.weight
+        out = torch.baddbmm(self.out.bias.unsqueeze(1), s, w[:, :hidden])
+        for k, (attention, q_part, entities) in enumerate(
+            ((fa, q[..., : fa.width], foods), (oa, q[..., fa.width :], others)), 1
+        ):
+            if entities.shape[-2] == 0:  # a game of one agent has no others: a zero context adds nothing
                 continue
             pooled = attend(q_part, attention.keys(_flat_entities(entities, self_pre.dim())), attention.heads)
-            parts.append(F.relu(attention.value(pooled), inplace=True))
-        out = F.relu(self.out(torch.cat(parts, -1)), inplace=True)
-        return out.reshape(self_pre.shape)
+            context = F.relu(attention.value(pooled), inplace=True)  # autocast does not cover in-place ops:
+            out.baddbmm_(context.to(out.dtype), w[:, k * hidden : (k + 1) * hidden].to(out.dtype))  # cast here
+        return F.relu(out, inplace=True).reshape(self_pre.shape)
 
 
 def _food_features(food_relations: bool) -> int:

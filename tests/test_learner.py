@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import copy
+import platform
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 import torch
@@ -16,6 +18,7 @@ from edpc_ray.learner import (
     AgentSetLearner,
     clip_grad_norm_per_agent,
     cpu_flags,
+    keep_freed_memory,
     lr_scale,
     native_bf16,
     polyak_update,
@@ -339,3 +342,20 @@ def test_set_lr_scale_scales_every_optimiser_and_reload_restarts_at_the_configur
     assert {r: o.param_groups[0]["lr"] for r, o in learner.optimizers.items()} == pytest.approx(
         {"policy": 3e-3, "critic": 1e-2, "nature": 2e-2}
     )
+
+
+def _minor_faults() -> int:
+    return int(Path("/proc/self/stat").read_text().rpartition(")")[2].split()[7])  # field 10, minflt
+
+
+@pytest.mark.skipif(platform.system() != "Linux", reason="glibc's mallopt and /proc are Linux's")
+def test_keep_freed_memory_makes_a_freed_large_block_reusable_without_page_faults() -> None:
+    """Without it glibc unmaps a freed 64 MB block and the next one faults in all of its 16,384 pages."""
+    assert keep_freed_memory()
+    block = torch.empty(16 << 20)  # 64 MB of fp32
+    block.fill_(1.0)
+    del block
+    before = _minor_faults()
+    again = torch.empty(16 << 20)
+    again.fill_(2.0)
+    assert _minor_faults() - before < 1_000

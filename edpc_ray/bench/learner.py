@@ -29,7 +29,7 @@ from edpc_ray.nets import gumbel_softmax, owner_slice
 from edpc_ray.replay import Batch
 
 DEFAULT_AGENTS = (3, 6, 12, 24)
-TARGET_AGENTS, TARGET_RATIO, TARGET_PEAK_FRACTION = 12, 3.0, 0.30
+TARGET_AGENTS, TARGET_RATIO, TARGET_PEAK_FRACTION = 12, 3.0, 0.40  # the learner issue: 40 % on AVX-512
 
 
 class Row(NamedTuple):
