@@ -35,6 +35,9 @@ FOOD_RELATION_FEATURES = FOOD_FEATURES + 2  # ... and the nearest other agent's 
 NO_OTHER_DISTANCE = 3.0  # "nearest other agent" when there is none: farther than any two points of the world
 OTHER_FEATURES = OTHER_DIM + 1  # relative position, velocity and distance
 DEFAULT_HEADS = 4
+# A layer with at most this many inputs takes its bias as one more input row: baddbmm first copies the broadcast
+# bias into its (large) output, a whole extra pass, where a ones column on a narrow input costs little.
+FOLD_BIAS_MAX_IN = 32
 BMM_MIN_AGENTS = 8  # eq. 13-15 over N agents: broadcast below, bmm from here (measured crossover, one thread)
 
 
@@ -54,11 +57,13 @@ class StackedLinear(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """x [O, M, in] -> [O, M, out], or [O, ..., in] of any middle shape."""
-        if x.dim() == 3:  # no reshape: the result is not a view, so an in-place relu on it stays cheap
-            return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight)
         shape = x.shape
-        y = torch.baddbmm(self.bias.unsqueeze(1), x.reshape(shape[0], -1, shape[-1]), self.weight)
-        return y.reshape(*shape[:-1], -1)
+        flat = x if x.dim() == 3 else x.reshape(shape[0], -1, shape[-1])
+        if shape[-1] <= FOLD_BIAS_MAX_IN:
+            y = torch.bmm(_with_ones(flat), self._weight_with_bias())
+        else:
+            y = torch.baddbmm(self.bias.unsqueeze(1), flat, self.weight)
+        return y if x.dim() == 3 else y.reshape(*shape[:-1], -1)  # 3-d: not a view, an in-place relu stays cheap
 
     def shared(self, x: Tensor) -> Tensor:
         """x [..., in], the same input for every owner -> [O, ..., out].
@@ -67,9 +72,21 @@ class StackedLinear(nn.Module):
         of the (large) output as a wide [in, O * out] matmul would need.
         """
         owners = self.weight.shape[0]
-        flat = x.reshape(1, -1, x.shape[-1]).expand(owners, -1, -1)
-        y = torch.baddbmm(self.bias.unsqueeze(1), flat, self.weight)
+        flat = x.reshape(1, -1, x.shape[-1])
+        if x.shape[-1] <= FOLD_BIAS_MAX_IN:
+            y = torch.bmm(_with_ones(flat).expand(owners, -1, -1), self._weight_with_bias())
+        else:
+            y = torch.baddbmm(self.bias.unsqueeze(1), flat.expand(owners, -1, -1), self.weight)
         return y.reshape(owners, *x.shape[:-1], -1)
+
+    def _weight_with_bias(self) -> Tensor:
+        """[O, in + 1, out]: the bias as the weight row of a constant-1 input."""
+        return torch.cat([self.weight, self.bias.unsqueeze(1)], 1)
+
+
+def _with_ones(x: Tensor) -> Tensor:
+    """[..., in] -> [..., in + 1] with a last column of ones (the input of ``_weight_with_bias``)."""
+    return torch.cat([x, x.new_ones(*x.shape[:-1], 1)], -1)
 
 
 def entity_features(obs: EntityObs, food_relations: bool = False) -> tuple[Tensor, Tensor]:
