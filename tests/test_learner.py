@@ -359,3 +359,13 @@ def test_keep_freed_memory_makes_a_freed_large_block_reusable_without_page_fault
     again = torch.empty(16 << 20)
     again.fill_(2.0)
     assert _minor_faults() - before < 1_000
+
+
+def test_bench_flop_count_includes_the_encoders_in_place_accumulation() -> None:
+    """The split output layer accumulates with ``baddbmm_``; the FLOP count (and so % of peak) must see it."""
+    from edpc_ray.bench.learner import count_gflop
+
+    a, b, c = torch.randn(2, 8, 4), torch.randn(2, 4, 3), torch.zeros(2, 8, 3)
+    expected = 2 * 2 * 8 * 4 * 3 / 1e9
+    assert count_gflop(lambda: torch.baddbmm(c, a, b)) == pytest.approx(expected)
+    assert count_gflop(lambda: c.clone().baddbmm_(a, b)) == pytest.approx(expected)

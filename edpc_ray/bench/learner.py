@@ -138,8 +138,17 @@ def matmul_peak(size: int, dtype: torch.dtype, repeats: int = 3) -> float:
     return 2 * size**3 / best / 1e9
 
 
+def _baddbmm_flop(self_shape: torch.Size, a_shape: torch.Size, b_shape: torch.Size, **_: object) -> int:
+    """Multiply-adds x 2 of C += A @ B for A [b, m, k], B [b, k, n] (torch's formula for baddbmm)."""
+    batch, m, k = a_shape
+    return 2 * batch * m * k * b_shape[-1]
+
+
 def count_gflop(step: Callable[[], None]) -> float:
-    with FlopCounterMode(display=False) as counter:
+    """Matmul GFLOP of one call of ``step``; the in-place ``baddbmm_`` (the encoder's accumulated output layer)
+    counts like ``baddbmm``, which torch's counter alone would skip."""
+    inplace = {torch.ops.aten.baddbmm_: _baddbmm_flop}
+    with FlopCounterMode(display=False, custom_mapping=inplace) as counter:
         step()
     return counter.get_total_flops() / 1e9
 
