@@ -96,8 +96,8 @@ class RayPopulation:
             for a, seed, child in zip(self.handles, seeds, origins, strict=True)
         ])  # fmt: skip
 
-    def train(self, episodes: int) -> list[TrainReport]:
-        return ray.get([a.train.remote(episodes) for a in self.handles])
+    def train_until(self, episodes: int) -> list[TrainReport]:
+        return ray.get([a.train_until.remote(episodes) for a in self.handles])
 
     def validate(
         self, episodes: int, rewards: str, seed: int | None = None, policy: str = "learned",

@@ -213,8 +213,9 @@ class Controller:
         last_print = -math.inf
         rounds: list[list[tuple[int, float, float]]] = [[] for _ in range(len(self.population))]
         while done < episodes:
-            reports = self.population.train(min(chunk, episodes - done))  # individual order
-            done += max(r.episodes for r in reports)
+            # a target, not an increment: an individual that fell back to an older checkpoint catches up
+            reports = self.population.train_until(min(done + chunk, episodes))  # individual order
+            done = math.ceil(min(done + chunk, episodes) / b) * b
             for curve, r in zip(rounds, reports, strict=True):
                 curve.extend(r.curve)
             elapsed = time.perf_counter() - start

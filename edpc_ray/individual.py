@@ -106,8 +106,20 @@ class Individual:
         """Run ``episodes`` episodes (rounded up to whole rounds of B games), learning as MADDPG does."""
         if episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {episodes}")
+        return self._train_rounds(math.ceil(episodes / self.envs.batch_size))
+
+    def train_until(self, episodes_done: int) -> TrainReport:
+        """Train until this set has played ``episodes_done`` episodes in all (whole rounds); nothing when it has.
+
+        Idempotent, unlike ``train``: a call repeated after a crash (its reply lost after the checkpoint), or made
+        after a restart from an older checkpoint, trains exactly what is missing. A call that trains nothing
+        reports 0 episodes and NaN rewards.
+        """
+        return self._train_rounds(max(0, math.ceil((episodes_done - self.episodes_done) / self.envs.batch_size)))
+
+    def _train_rounds(self, rounds: int) -> TrainReport:
         tally = _Tally(self.n_agents, self.device, time.perf_counter(), self.updates)
-        for _ in range(math.ceil(episodes / self.envs.batch_size)):
+        for _ in range(rounds):
             episode = Episode(self.envs, lambda obs, state: self.learner.act(obs))
             for step in episode:  # collect B transitions, then learn from the replay when an update is due
                 self.replay.add(step.state, step.actions, step.out.reward, step.next_state)
@@ -223,15 +235,15 @@ class _Tally:
         self.curve.append((episodes_done, episode.reward.mean().item(), episode.true_reward.mean().item()))
 
     def report(self, episode_length: int, updates: int) -> TrainReport:
-        wall = time.perf_counter() - self.start
+        wall = max(time.perf_counter() - self.start, 1e-9)
         n, steps, n_updates = self.episodes, self.episodes * episode_length, updates - self.updates_before
         mean_losses = np.mean(self.losses, axis=0) if self.losses else np.full(3, np.nan)
-        agent_true = (self.true_reward / n).tolist()
+        agent_true = (self.true_reward / n).tolist() if n else [math.nan] * len(self.true_reward)
         return TrainReport(
             episodes=n, env_steps=steps, updates=n_updates, wall_s=wall, env_steps_per_s=steps / wall,
             updates_per_s=n_updates / wall,
             critic_loss=float(mean_losses[0]), actor_loss=float(mean_losses[1]), nature_loss=float(mean_losses[2]),
-            mean_reward=float((self.reward / n).mean()), mean_true_reward=float(np.mean(agent_true)),
+            mean_reward=float((self.reward / n).mean()) if n else math.nan, mean_true_reward=float(np.mean(agent_true)),
             agent_true_rewards=tuple(agent_true), curve=tuple(self.curve),
         )  # fmt: skip
 

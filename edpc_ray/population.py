@@ -47,7 +47,10 @@ class Population(Protocol):
         Every needed agent is read before any individual switches to its new set."""
         ...
 
-    def train(self, episodes: int) -> list[TrainReport]: ...
+    def train_until(self, episodes: int) -> list[TrainReport]:
+        """Each individual trains until it has played ``episodes`` episodes of this stage (whole rounds): one
+        that restarted from an older checkpoint trains what it lost, a retried call trains nothing twice."""
+        ...
 
     def validate(
         self, episodes: int, rewards: str, seed: int | None = None, policy: str = "learned",
@@ -147,8 +150,8 @@ class Member:
         self.checkpoint()
         return n_agents
 
-    def train(self, episodes: int) -> TrainReport:
-        report = self.individual.train(episodes)
+    def train_until(self, episodes: int) -> TrainReport:
+        report = self.individual.train_until(episodes)
         self.checkpoint()  # a crash from here on loses at most the next chunk
         return report
 
@@ -205,8 +208,8 @@ class LocalPopulation:
         for m, seed, child in zip(self.members, seeds, origins, strict=True):
             m.start_stage(stage_index, n_agents, seed, *[needed[o] for o in child])
 
-    def train(self, episodes: int) -> list[TrainReport]:
-        return [m.train(episodes) for m in self.members]
+    def train_until(self, episodes: int) -> list[TrainReport]:
+        return [m.train_until(episodes) for m in self.members]
 
     def validate(
         self, episodes: int, rewards: str, seed: int | None = None, policy: str = "learned",

@@ -32,10 +32,10 @@ class CrashingPopulation(LocalPopulation):
         super().start_stage(stage_index, n_agents, seeds, origins)
         self.stage_index = stage_index
 
-    def train(self, episodes):
+    def train_until(self, episodes):
         if self.stage_index >= self.crash_at:
             raise Crash(f"stopped in stage {self.stage_index}")
-        return super().train(episodes)
+        return super().train_until(episodes)
 
 
 def _controller(tmp, *overrides, population=LocalPopulation) -> tuple[Controller, Storage]:
@@ -123,3 +123,29 @@ def test_an_old_record_without_episode_counts_reads_as_configured(tmp_path):
     assert record.stages[1].validation == [[1.0, 2.0, 3.0]] and record.stages[0].validation is None
     tree = record.to_json()
     assert {k: tree[k] for k in old} == old and tree["curves"] == [] and tree["stage_episodes"] == [32, 16]
+
+
+class FallingBackPopulation(LocalPopulation):
+    """After the first training call, individual 0 restarts from the start of its stage, as an actor does whose
+    ``latest.pt`` is unreadable (``population.load_latest`` falls back to the newest stage checkpoint)."""
+
+    fell_back = False
+
+    def train_until(self, episodes):
+        reports = super().train_until(episodes)
+        if not self.fell_back:
+            self.fell_back = True
+            member = self.members[0]
+            member._restore(member.storage.load_torch("stage_0_start.pt"))
+        return reports
+
+
+def test_an_individual_that_fell_back_to_its_stage_start_trains_the_whole_stage(tmp_path):
+    controller, storage = _controller(
+        tmp_path, "curriculum.stage_agents=[3]", "curriculum.stage_episodes=[32]", population=FallingBackPopulation
+    )
+    summary = controller.run()
+    assert controller.population.fell_back
+    played = [storage.child(f"individual_{k}").load_torch("stage_0.pt")["state"]["counters"][0] for k in range(3)]
+    assert played == [controller.record.stages[0].episodes] * 3 == [32] * 3  # not 16 for individual 0
+    assert summary.curves[0]["individuals"][0][-1][0] == 32

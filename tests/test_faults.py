@@ -163,10 +163,10 @@ def test_actor_with_a_truncated_latest_checkpoint_comes_back_from_its_stage_chec
     run = str(tmp_path / "run")
     actor = IndividualActor.remote(config, run, 0)
     ray.get(actor.start_stage.remote(0, 3, 5))
-    ray.get(actor.train.remote(16))
+    ray.get(actor.train_until.remote(16))
     ray.get(actor.checkpoint.remote("stage_0.pt"))
     at_stage_end = ray.get(actor.agent_weights.remote(0))
-    ray.get(actor.train.remote(16))
+    ray.get(actor.train_until.remote(32))
     ray.kill(actor)
     latest = tmp_path / "run" / "individual_0" / "latest.pt"
     latest.write_bytes(latest.read_bytes()[:1000])  # a crash mid-write of a non-atomic writer
@@ -174,6 +174,7 @@ def test_actor_with_a_truncated_latest_checkpoint_comes_back_from_its_stage_chec
     try:
         fallback = ray.get(again.agent_weights.remote(0))
         assert all(np.array_equal(fallback[k], at_stage_end[k]) for k in at_stage_end)
+        assert ray.get(again.train_until.remote(32)).episodes == 16  # it trains again what the fallback lost
         assert ray.get(again.restore.remote("stage_0.pt")) == 3  # what --resume asks of it
     finally:
         ray.kill(again)

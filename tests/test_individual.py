@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 
 import pytest
 import torch
@@ -201,3 +202,15 @@ def test_lr_decay_follows_the_stage_updates_and_survives_a_restore() -> None:
     assert scales(twin) == pytest.approx([lr_scale(twin.updates - 1, 4, 16, 0.25)] * 3)
     ind.train(64)
     assert ind.updates > 20 and scales(ind) == pytest.approx([0.25] * 3)  # past the decay's end
+
+
+def test_train_until_trains_only_what_is_missing() -> None:
+    ind = _individual()  # 8 games per round
+    assert ind.train_until(16).episodes == 16 and ind.episodes_done == 16
+    again = ind.train_until(16)  # a retried call: nothing twice
+    assert (again.episodes, again.updates, again.curve) == (0, 0, ()) and math.isnan(again.mean_reward)
+    early = copy.deepcopy(ind.checkpoint())
+    assert ind.train_until(23).episodes == 8 and ind.episodes_done == 24  # whole rounds
+    twin = _individual()
+    twin.restore(early)  # an older checkpoint: catches up to the target
+    assert twin.train_until(24).episodes == 8 and twin.episodes_done == 24

@@ -52,7 +52,7 @@ def test_actor_restarted_on_another_node_restores_from_shared_storage(nodes_a_an
 
     first = IndividualActor.options(num_cpus=0.5, resources={"node_a": 0.01}).remote(config, storage_uri, index)
     assert ray.get(first.start_stage.remote(0, n_agents, seed), timeout=120) == n_agents
-    report = ray.get(first.train.remote(16), timeout=300)  # one round of 16 games, then latest.pt
+    report = ray.get(first.train_until.remote(16), timeout=300)  # one round of 16 games, then latest.pt
     node_a, pid_a = ray.get(first.node.remote())
     before = [ray.get(first.agent_weights.remote(k)) for k in range(n_agents)]
 
