@@ -369,3 +369,11 @@ def test_bench_flop_count_includes_the_encoders_in_place_accumulation() -> None:
     expected = 2 * 2 * 8 * 4 * 3 / 1e9
     assert count_gflop(lambda: torch.baddbmm(c, a, b)) == pytest.approx(expected)
     assert count_gflop(lambda: c.clone().baddbmm_(a, b)) == pytest.approx(expected)
+
+
+def test_bench_matmul_share_splits_matmul_time_from_the_rest() -> None:
+    from edpc_ray.bench.learner import matmul_share
+
+    a, x = torch.randn(256, 256), torch.randn(1 << 16)
+    assert matmul_share(lambda: [a @ a for _ in range(4)]) > 0.8
+    assert matmul_share(lambda: [torch.relu(x) for _ in range(4)]) == 0.0

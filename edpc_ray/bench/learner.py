@@ -40,6 +40,7 @@ class Row(NamedTuple):
     loop_updates_per_s: float
     stacked_gflop: float  # matmul GFLOP of one stacked update
     loop_gflop: float  # of one per-agent-loop update (it also evaluates N target policies per agent)
+    matmul_share: float  # of one stacked update's op time, in matmuls (torch.profiler); the rest is elementwise
 
     @property
     def ratio(self) -> float:
@@ -144,6 +145,21 @@ def _baddbmm_flop(self_shape: torch.Size, a_shape: torch.Size, b_shape: torch.Si
     return 2 * batch * m * k * b_shape[-1]
 
 
+MATMUL_OPS = frozenset({"aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::baddbmm_"})
+
+
+def matmul_share(step: Callable[[], None]) -> float:
+    """Fraction of one call's op time (self CPU time, ``torch.profiler``) spent in matmul kernels; a baddbmm's
+    broadcast copy of its bias counts as outside, as it is (an ``aten::copy_`` below it)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        step()
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    return sum(e.self_cpu_time_total for e in events if e.key in MATMUL_OPS) / total if total else float("nan")
+
+
 def count_gflop(step: Callable[[], None]) -> float:
     """Matmul GFLOP of one call of ``step``; the in-place ``baddbmm_`` (the encoder's accumulated output layer)
     counts like ``baddbmm``, which torch's counter alone would skip."""
@@ -169,24 +185,27 @@ def measure(
         reference = PerAgentLoop(learners[0])
         steps.append(lambda: reference.update(batch))
     gflop = [count_gflop(step) for step in steps]
+    shares = [matmul_share(step) for step in steps[: len(learners)]]
     rates = [0.0] * len(steps)
     for _ in range(repeats):
         for k, step in enumerate(steps):
             rates[k] = max(rates[k], best_rate(step, seconds, 1))
     loop_rate, loop_gflop = (rates[-1], gflop[-1]) if loop else (float("nan"), float("nan"))
-    return [Row(n_agents, batch_size, x.dtype, rates[k], loop_rate, gflop[k], loop_gflop)
+    return [Row(n_agents, batch_size, x.dtype, rates[k], loop_rate, gflop[k], loop_gflop, shares[k])
             for k, x in enumerate(learners)]  # fmt: skip
 
 
 def format_table(rows: list[Row], peak_fp32: float, peak_bf16: float) -> str:
     lines = [f"{'N':>3} {'batch':>5} {'dtype':>8} {'stacked upd/s':>13} {'loop upd/s':>10} {'ratio':>6} "
-             f"{'GFLOP/upd':>9} {'loop GFLOP':>10} {'GFLOP/s':>7} {'% fp32 peak':>11} {'% bf16 peak':>11}"]  # fmt: skip
+             f"{'GFLOP/upd':>9} {'loop GFLOP':>10} {'GFLOP/s':>7} {'% fp32 peak':>11} {'% bf16 peak':>11} "
+             f"{'in matmuls':>10}"]  # fmt: skip
     for r in rows:
         lines.append(
             f"{r.n_agents:>3} {r.batch_size:>5} {r.dtype:>8} {r.stacked_updates_per_s:>13.3f} "
             f"{r.loop_updates_per_s:>10.3f} "
             f"{r.ratio:>5.2f}x {r.stacked_gflop:>9.2f} {r.loop_gflop:>10.2f} {r.gflops:>7.1f} "
-            f"{100 * r.gflops / peak_fp32:>10.0f}% {100 * r.gflops / peak_bf16:>10.0f}%"
+            f"{100 * r.gflops / peak_fp32:>10.0f}% {100 * r.gflops / peak_bf16:>10.0f}% "
+            f"{100 * r.matmul_share:>9.0f}%"
         )
     return "\n".join(lines)
 
