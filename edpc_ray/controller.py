@@ -217,6 +217,8 @@ class Controller:
             reports = self.population.train_until(min(done + chunk, episodes))  # individual order
             done = math.ceil(min(done + chunk, episodes) / b) * b
             for curve, r in zip(rounds, reports, strict=True):
+                if r.curve:  # an individual that fell back re-trains episodes: keep the history of its weights
+                    curve[:] = [p for p in curve if p[0] < r.curve[0][0]]
                 curve.extend(r.curve)
             elapsed = time.perf_counter() - start
             if self.log:

@@ -148,4 +148,5 @@ def test_an_individual_that_fell_back_to_its_stage_start_trains_the_whole_stage(
     assert controller.population.fell_back
     played = [storage.child(f"individual_{k}").load_torch("stage_0.pt")["state"]["counters"][0] for k in range(3)]
     assert played == [controller.record.stages[0].episodes] * 3 == [32] * 3  # not 16 for individual 0
-    assert summary.curves[0]["individuals"][0][-1][0] == 32
+    episodes = [point[0] for point in summary.curves[0]["individuals"][0]]
+    assert episodes == [16, 32]  # the re-trained round replaces the lost one in the learning curve
