@@ -6,6 +6,8 @@ both reach as ``storage_path`` (on one machine every folder is "shared"; on a cl
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -68,7 +70,9 @@ def test_actor_restarted_on_another_node_restores_from_shared_storage(nodes_a_an
 
     ray.kill(first, no_restart=True)  # for good: Ray does not bring it back
     with pytest.raises(ray.exceptions.RayActorError):
-        ray.get(first.node.remote(), timeout=60)
+        for _ in range(60):  # the kill is asynchronous: a call that reaches the actor before it still runs
+            ray.get(first.node.remote(), timeout=60)
+            time.sleep(1)
 
     second = IndividualActor.options(num_cpus=0.5, resources={"node_b": 0.01}).remote(
         config, storage_uri, index
