@@ -214,8 +214,9 @@ class Controller:
         rounds: list[list[tuple[int, float, float]]] = [[] for _ in range(len(self.population))]
         while done < episodes:
             # a target, not an increment: an individual that fell back to an older checkpoint catches up
-            reports = self.population.train_until(min(done + chunk, episodes))  # individual order
-            done = math.ceil(min(done + chunk, episodes) / b) * b
+            target = min(done + chunk, episodes)
+            reports = self.population.train_until(target)  # individual order
+            done = math.ceil(target / b) * b
             for curve, r in zip(rounds, reports, strict=True):
                 if r.curve:  # an individual that fell back re-trains episodes: keep the history of its weights
                     curve[:] = [p for p in curve if p[0] < r.curve[0][0]]

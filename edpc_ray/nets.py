@@ -58,11 +58,7 @@ class StackedLinear(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """x [O, M, in] -> [O, M, out], or [O, ..., in] of any middle shape."""
         shape = x.shape
-        flat = x if x.dim() == 3 else x.reshape(shape[0], -1, shape[-1])
-        if shape[-1] <= FOLD_BIAS_MAX_IN:
-            y = torch.bmm(_with_ones(flat), self._weight_with_bias())
-        else:
-            y = torch.baddbmm(self.bias.unsqueeze(1), flat, self.weight)
+        y = self._matmul(x if x.dim() == 3 else x.reshape(shape[0], -1, shape[-1]))
         return y if x.dim() == 3 else y.reshape(*shape[:-1], -1)  # 3-d: not a view, an in-place relu stays cheap
 
     def shared(self, x: Tensor) -> Tensor:
@@ -72,12 +68,16 @@ class StackedLinear(nn.Module):
         of the (large) output as a wide [in, O * out] matmul would need.
         """
         owners = self.weight.shape[0]
-        flat = x.reshape(1, -1, x.shape[-1])
-        if x.shape[-1] <= FOLD_BIAS_MAX_IN:
-            y = torch.bmm(_with_ones(flat).expand(owners, -1, -1), self._weight_with_bias())
-        else:
-            y = torch.baddbmm(self.bias.unsqueeze(1), flat.expand(owners, -1, -1), self.weight)
-        return y.reshape(owners, *x.shape[:-1], -1)
+        return self._matmul(x.reshape(1, -1, x.shape[-1]), owners).reshape(owners, *x.shape[:-1], -1)
+
+    def _matmul(self, flat: Tensor, owners: int | None = None) -> Tensor:
+        """[O, M, in] (or [1, M, in] broadcast to ``owners``) -> [O, M, out]; a narrow input takes the bias as
+        the weight row of a ones column (no broadcast copy of the bias into the output first)."""
+        if flat.shape[-1] <= FOLD_BIAS_MAX_IN:
+            x = _with_ones(flat)  # before the broadcast: one ones column, not one per owner
+            return torch.bmm(x if owners is None else x.expand(owners, -1, -1), self._weight_with_bias())
+        x = flat if owners is None else flat.expand(owners, -1, -1)
+        return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight)
 
     def _weight_with_bias(self) -> Tensor:
         """[O, in + 1, out]: the bias as the weight row of a constant-1 input."""
