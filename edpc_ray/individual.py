@@ -17,13 +17,13 @@ from torch import Tensor
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import FoodCollection, GameConfig
 from edpc_ray.learner import AgentSetLearner, lr_scale
-from edpc_ray.policies import scripted_actions, uniform_actions
+from edpc_ray.policies import claimed_food_actions, nearest_food_actions, scripted_actions, uniform_actions
 from edpc_ray.replay import Replay
 from edpc_ray.rollout import Episode, Policy
 from edpc_ray.seeding import derive_seed, torch_generator
 
 AgentWeights = dict[str, Tensor]  # one agent's networks and targets, CPU tensors keyed "role/param"
-POLICIES = ("learned", "scripted", "random")
+POLICIES = ("learned", "scripted", "random", "nearest", "claimed")  # see edpc_ray.policies
 EVAL_BATCH = 256  # games per validation round
 
 
@@ -155,7 +155,7 @@ class Individual:
     ) -> np.ndarray:
         """Per-agent mean episode reward over ``episodes`` fresh episodes, shape (N,).
 
-        rewards: "noisy" (what agents receive; deployment's view) or "true". policy: learned | scripted | random.
+        rewards: "noisy" (what agents receive; deployment's view) or "true". policy: one of ``POLICIES``.
         Each call draws new games from its own stream (or ``seed``), so training is not perturbed.
         """
         return self.episode_rewards(episodes, rewards, policy, seed).mean(0)
@@ -190,6 +190,10 @@ class Individual:
             return lambda obs, state: self.learner.act(obs, generator=rng)
         if policy == "scripted":
             return lambda obs, state: scripted_actions(state)
+        if policy == "nearest":
+            return lambda obs, state: nearest_food_actions(state)
+        if policy == "claimed":
+            return lambda obs, state: claimed_food_actions(state)
         return lambda obs, state: uniform_actions(state.agent_pos.shape[0], self.n_agents, rng, self.device)
 
     def checkpoint(self) -> dict[str, Any]:

@@ -1,6 +1,7 @@
-"""Reference policies for reading scores: a scripted heuristic and uniform random actions.
+"""Reference policies for reading scores: the scripted heuristic, uniform random actions, and two heuristics
+that bracket coordination: every agent to its nearest food (none), and to the food it is closest to (decentralised).
 
-Both act on the batched game core, so ``Individual.validate`` evaluates them on the same path as learned agents.
+All act on the batched game core, so ``Individual.validate`` evaluates them on the same path as learned agents.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from edpc_ray.envs.food_collection import N_ACTIONS, GameState, _cdist
 
 STEER_GAIN = 4.0  # proportional gain on the distance to the target food
 STEER_DAMPING = 0.6  # velocity feedback, so agents stop on the food instead of overshooting
+CLAIM_PENALTY = 10.0  # larger than any distance in the world: ranks unclaimed foods after claimed ones
 
 
 def greedy_assignment(agent_pos: Tensor, food_pos: Tensor) -> Tensor:
@@ -35,7 +37,33 @@ def greedy_assignment(agent_pos: Tensor, food_pos: Tensor) -> Tensor:
 
 def scripted_actions(state: GameState) -> Tensor:
     """Steer every agent to its greedily assigned food with a damped proportional controller, [B, N, 5]."""
-    target = greedy_assignment(state.agent_pos, state.food_pos)
+    return steer_to(state, greedy_assignment(state.agent_pos, state.food_pos))
+
+
+def nearest_food_actions(state: GameState) -> Tensor:
+    """Every agent steers to its own nearest food, [B, N, 5]: what the per-agent distance term alone asks for,
+    with no coordination (two agents nearest the same food both go there)."""
+    return steer_to(state, _cdist(state.agent_pos, state.food_pos).argmin(-1))
+
+
+def claimed_food_actions(state: GameState) -> Tensor:
+    """A decentralised heuristic, [B, N, 5]: each agent steers to the nearest food it is the closest agent to;
+    if it is the closest to none, to the food whose closest agent is least ahead of it (smallest margin
+    |d| - d_other). A function of the agent's own observation (the food-relation features of ``nets``), so a
+    policy with those features can express it."""
+    dist = _cdist(state.agent_pos, state.food_pos)  # [B, N, L]
+    n = dist.shape[1]
+    if n == 1:
+        return nearest_food_actions(state)
+    self_mask = torch.eye(n, dtype=torch.bool, device=dist.device).view(1, n, n, 1)
+    d_other = dist.unsqueeze(1).expand(-1, n, -1, -1).masked_fill(self_mask, float("inf")).amin(2)  # [B, N, L]
+    margin = dist - d_other
+    far = CLAIM_PENALTY + margin  # every unclaimed food ranks behind every claimed one
+    return steer_to(state, torch.where(margin < 0, dist, far).argmin(-1))
+
+
+def steer_to(state: GameState, target: Tensor) -> Tensor:
+    """Actions [B, N, 5] steering each agent to food ``target`` [B, N] with a damped proportional controller."""
     goal = torch.gather(state.food_pos, 1, target.unsqueeze(-1).expand(-1, -1, 2))
     u = STEER_GAIN * (goal - state.agent_pos) - STEER_DAMPING * state.agent_vel
     u = u.clamp(-1.0, 1.0)

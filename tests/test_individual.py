@@ -10,9 +10,10 @@ import pytest
 import torch
 
 from edpc_ray.config import IndividualConfig, LearnerConfig
-from edpc_ray.envs.food_collection import GameConfig, observe
+from edpc_ray.envs.food_collection import GameConfig, GameState, observe
 from edpc_ray.individual import Individual, TrainReport
 from edpc_ray.learner import lr_scale
+from edpc_ray.policies import claimed_food_actions, nearest_food_actions, scripted_actions
 
 TIMING_FIELDS = {"wall_s", "env_steps_per_s", "updates_per_s"}
 SMALL = {"hidden": 16, "batch_size": 64, "warmup_transitions": 256, "update_every": 50, "replay_capacity": 20_000}
@@ -118,6 +119,37 @@ def test_reference_policies_validate() -> None:
     random, scripted = ind.validate(32, "true", "random"), ind.validate(32, "true", "scripted")
     assert random.shape == scripted.shape == (3,)
     assert scripted.mean() > random.mean() + 50
+
+
+def _target_of(actions: torch.Tensor, state: GameState) -> torch.Tensor:
+    """The food each agent steers toward (at rest, the force points straight at the target)."""
+    force = torch.stack([actions[..., 1] - actions[..., 2], actions[..., 3] - actions[..., 4]], -1)
+    to_food = state.food_pos.unsqueeze(1) - state.agent_pos.unsqueeze(2)  # [B, N, L, 2]
+    cosine = (to_food * force.unsqueeze(2)).sum(-1) / (to_food.norm(dim=-1) * force.norm(dim=-1, keepdim=True))
+    return cosine.argmax(-1)
+
+
+def test_coordination_heuristics_pick_the_foods_they_say() -> None:
+    """Agents 0 and 1 are both nearest food 0 (agent 0 closer), but agent 1 is the closest agent to food 1; agent 2
+    is nearest food 2. "nearest" sends 0 and 1 to food 0; "claimed" (and the scripted assignment) sends 1 to food 1."""
+    agent_pos = torch.tensor([[[0.0, 0.0], [0.3, 0.0], [0.6, 0.6]]])
+    food_pos = torch.tensor([[[0.1, 0.0], [0.6, 0.2], [0.7, 0.7]]])
+    state = GameState(agent_pos, torch.zeros_like(agent_pos), food_pos, 0)
+    assert _target_of(nearest_food_actions(state), state).tolist() == [[0, 0, 2]]
+    # agent 1's margins |d| - d_other: food 0: 0.2 - 0.1, food 1: 0.36 - 0.4 < 0 (it is the closest to food 1)
+    assert _target_of(claimed_food_actions(state), state).tolist() == [[0, 1, 2]]
+    assert _target_of(scripted_actions(state), state).tolist() == [[0, 1, 2]]
+
+
+def test_coordination_heuristics_bracket_the_learner_ceiling() -> None:
+    """On the same fixed games: random < nearest food (no coordination) < claimed food < scripted (central)."""
+    ind = _individual(3, sigma=0.0)
+    score = {
+        p: float(ind.validate(128, "true", p, seed=11).mean()) for p in ("random", "nearest", "claimed", "scripted")
+    }
+    assert score["random"] < score["nearest"] < score["claimed"] < score["scripted"]
+    fraction = {p: (score[p] - score["random"]) / (score["scripted"] - score["random"]) for p in score}
+    assert 0.4 < fraction["nearest"] < 0.7 < fraction["claimed"] < 0.97  # README: 0.56 and 0.89 on 256 games
 
 
 @pytest.mark.parametrize(

@@ -237,15 +237,18 @@ def test_benches_run_quick(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:
-    """``bench learn --quick`` trains from scratch, validates against random and scripted, prints the table."""
+    """``bench learn --quick`` trains from scratch, validates against random, scripted and the two heuristics,
+    prints the table."""
     from edpc_ray.bench import learn as bench_learn
 
     assert bench_learn.main(["--quick"]) == 0
     out = capsys.readouterr().out
     assert "edpc_ray bench learn: CPU" in out and "torch thread" in out
-    assert "upd@50%" in out and "fin/best" in out
-    table = out.split("target")[-1].strip().splitlines()
+    assert "upd@50%" in out and "fin/best" in out and "nearest food" in out
+    table = out.split("claimed\n")[-1].strip().splitlines()
     assert len(table) == 1 and table[0].split()[:2] == ["2", "0"]
+    nearest, claimed = (float(x) for x in table[0].split()[-2:])  # fractions of the way, random 0, scripted 1
+    assert 0.2 < nearest < claimed <= 1.05
 
 
 def test_bench_learn_overrides() -> None:

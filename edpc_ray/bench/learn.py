@@ -5,7 +5,10 @@ every chunk of episodes its policy is validated on the same fixed noise-free gam
 and scripted policies are scored on those games in the same run. A score is read as the fraction of the way from
 random to scripted: 0 = random, 1 = scripted. Reported per cell: updates and training seconds (validation
 excluded) to first reach 50 % and 80 %, the best fraction and where, and the final fraction (mean of the last
-``FINAL_CHECKS`` validations) after the budget of updates.
+``FINAL_CHECKS`` validations) after the budget of updates. Two heuristics scored on the same games place the
+learned fraction: every agent to its nearest food ("nearest", no coordination: what the per-agent distance term
+alone asks for) and every agent to the food it is the closest agent to ("claimed", decentralised coordination
+that a policy with ``food_relations`` can express); see ``edpc_ray.policies``.
 """
 
 from __future__ import annotations
@@ -42,6 +45,11 @@ class Cell(NamedTuple):
     random: float
     scripted: float
     checks: tuple[Check, ...]
+    nearest: float = float("nan")  # the heuristics' scores on the same games
+    claimed: float = float("nan")
+
+    def fraction(self, score: float) -> float:
+        return (score - self.random) / (self.scripted - self.random)
 
     def first(self, fraction: float) -> Check | None:
         return next((c for c in self.checks if c.fraction >= fraction), None)
@@ -68,6 +76,11 @@ def learning_curve(
         return float(ind.validate(validation_episodes, rewards="true", policy=policy, seed=VALIDATION_SEED).mean())
 
     random, scripted = score("random"), score("scripted")
+    nearest, claimed = score("nearest"), score("claimed")
+    if log:
+        near, claim = ((x - random) / (scripted - random) for x in (nearest, claimed))
+        print(f"    N={n_agents} sigma={sigma:g}: random {random:.1f}, scripted {scripted:.1f}; heuristics (fraction "
+              f"of the way): nearest food {near:.2f}, claimed food {claim:.2f}", flush=True)  # fmt: skip
     checks: list[Check] = []
     train_s = 0.0
     while ind.updates < updates:
@@ -79,7 +92,7 @@ def learning_curve(
         if log:
             print(f"    N={n_agents} sigma={sigma:g}: {ind.updates:>6} updates {train_s:>7.1f} s  score {s:>6.1f}  "
                   f"fraction {checks[-1].fraction:>5.2f}", flush=True)  # fmt: skip
-    return Cell(n_agents, sigma, random, scripted, tuple(checks))
+    return Cell(n_agents, sigma, random, scripted, tuple(checks), nearest, claimed)
 
 
 def _reach(check: Check | None) -> str:
@@ -89,7 +102,7 @@ def _reach(check: Check | None) -> str:
 def format_table(cells: list[Cell]) -> str:
     lines = [f"{'N':>3} {'sigma':>5} {'random':>6} {'script':>6} {'upd@50%':>7} {'s@50%':>6} {'upd@80%':>7} "
              f"{'s@80%':>6} {'best':>5} {'at upd':>6} {'final':>5} {'fin/best':>8} {'updates':>7} "
-             f"{'target':>6}"]  # fmt: skip
+             f"{'target':>6} {'nearest':>7} {'claimed':>7}"]  # fmt: skip
     for c in cells:
         best = c.best
         target = TARGETS.get(c.n_agents)
@@ -99,7 +112,7 @@ def format_table(cells: list[Cell]) -> str:
             f"{c.n_agents:>3} {c.sigma:>5g} {c.random:>6.1f} {c.scripted:>6.1f} {_reach(c.first(0.5))} "
             f"{_reach(c.first(0.8))} {best.fraction:>5.2f} {best.updates:>6} {c.final:>5.2f} "
             f"{c.final / best.fraction if best.fraction > 0 else float('nan'):>8.2f} {c.checks[-1].updates:>7} "
-            f"{met:>6}"
+            f"{met:>6} {c.fraction(c.nearest):>7.2f} {c.fraction(c.claimed):>7.2f}"
         )
     return "\n".join(lines)
 
