@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from edpc_ray.config import IndividualConfig, LearnerConfig
-from edpc_ray.envs.food_collection import FoodCollection, GameConfig
+from edpc_ray.envs.food_collection import EntityObs, FoodCollection, GameConfig, GameState
 from edpc_ray.learner import AgentSetLearner, lr_scale
 from edpc_ray.policies import claimed_food_actions, nearest_food_actions, scripted_actions, uniform_actions
 from edpc_ray.replay import Replay
@@ -120,13 +120,28 @@ class Individual:
     def _train_rounds(self, rounds: int) -> TrainReport:
         tally = _Tally(self.n_agents, self.device, time.perf_counter(), self.updates)
         for _ in range(rounds):
-            episode = Episode(self.envs, lambda obs, state: self.learner.act(obs))
+            episode = Episode(self.envs, self._exploring_policy())
             for step in episode:  # collect B transitions, then learn from the replay when an update is due
                 self.replay.add(step.state, step.actions, step.out.reward, step.next_state)
                 tally.losses += self._update_when_due(self.envs.batch_size)
             self.episodes_done += self.envs.batch_size
             tally.add(episode, self.episodes_done)  # a point of the learning curve per round
         return tally.report(self.game.episode_length, self.updates)
+
+    def _exploring_policy(self) -> Policy:
+        """The training games' actions: Gumbel-softmax samples, with noise fresh each step (MADDPG) or held for
+        ``exploration_hold`` steps, so an agent's random preference lasts long enough to reach somewhere new."""
+        hold = self.learner_config.exploration_hold
+        if hold == 1:
+            return lambda obs, state: self.learner.act(obs)
+        held: list[Tensor] = []
+
+        def act(obs: EntityObs, state: GameState) -> Tensor:
+            if state.step % hold == 0 or not held:
+                held[:] = [self.learner.exploration_noise(self.envs.batch_size)]
+            return self.learner.act(obs, noise=held[0])
+
+        return act
 
     def _update_when_due(self, new_transitions: int) -> list[tuple[float, float, float]]:
         """Count transitions just stored; once past warm-up, one update per ``update_every`` of them.

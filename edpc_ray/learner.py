@@ -32,8 +32,8 @@ import torch
 from torch import Tensor, nn
 
 from edpc_ray.config import LearnerConfig
-from edpc_ray.envs.food_collection import EntityObs
-from edpc_ray.nets import build_networks, gumbel_softmax
+from edpc_ray.envs.food_collection import N_ACTIONS, EntityObs
+from edpc_ray.nets import build_networks, gumbel_noise, gumbel_softmax
 from edpc_ray.replay import Batch
 
 ROLES = ("policy", "critic", "nature")
@@ -204,11 +204,19 @@ class AgentSetLearner(nn.Module):
                 yield role, online, getattr(self, f"{role}_target")
 
     @torch.no_grad()
-    def act(self, obs: EntityObs, generator: torch.Generator | None = None) -> Tensor:
-        """Actions [B, N, 5] for obs with leading [B, N]: a Gumbel-softmax sample of each agent's policy."""
+    def act(self, obs: EntityObs, generator: torch.Generator | None = None, noise: Tensor | None = None) -> Tensor:
+        """Actions [B, N, 5] for obs with leading [B, N]: a Gumbel-softmax sample of each agent's policy, with
+        fresh noise, or softmax(logits + ``noise``) for given Gumbel noise [N, B, 5] (``exploration_noise``)."""
         logits = self.policy(obs, self.owner_agents)  # [N, B, 5]
-        actions = gumbel_softmax(logits, self.generator if generator is None else generator)
+        if noise is None:
+            actions = gumbel_softmax(logits, self.generator if generator is None else generator)
+        else:
+            actions = torch.softmax(logits + noise, -1)
         return actions.transpose(0, 1)
+
+    def exploration_noise(self, batch_size: int) -> Tensor:
+        """Gumbel noise [N, B, 5] from the learner's generator, for ``act(..., noise=)`` over several steps."""
+        return gumbel_noise((self.n_agents, batch_size, N_ACTIONS), self.generator, self.device)
 
     def _autocast(self) -> contextlib.AbstractContextManager:
         if self.dtype == "bfloat16":

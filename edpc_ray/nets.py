@@ -413,6 +413,13 @@ def owner_slice(module: nn.Module, owners: Sequence[int]) -> nn.Module:
 
 def gumbel_softmax(logits: Tensor, generator: torch.Generator | None, temperature: float = 1.0) -> Tensor:
     """Soft Gumbel-softmax sample (MADDPG's action for discrete MPE), drawn from an explicit generator."""
-    u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
-    gumbel = -torch.log((-torch.log(u.clamp(1e-10, 1.0))).clamp_min(1e-10))
+    gumbel = gumbel_noise(logits.shape, generator, logits.device, logits.dtype)
     return torch.softmax((logits + gumbel) / temperature, -1)
+
+
+def gumbel_noise(
+    shape: Sequence[int], generator: torch.Generator | None, device: torch.device, dtype: torch.dtype = torch.float32
+) -> Tensor:
+    """Standard Gumbel noise -log(-log U), U ~ U(0, 1), clamped away from the logs' poles."""
+    u = torch.rand(tuple(shape), generator=generator, device=device, dtype=dtype)
+    return -torch.log((-torch.log(u.clamp(1e-10, 1.0))).clamp_min(1e-10))

@@ -246,3 +246,25 @@ def test_train_until_trains_only_what_is_missing() -> None:
     twin = _individual()
     twin.restore(early)  # an older checkpoint: catches up to the target
     assert twin.train_until(24).episodes == 8 and twin.episodes_done == 24
+
+
+@pytest.mark.parametrize(("hold", "draws"), [(1, 0), (3, 9), (25, 1)])
+def test_exploration_hold_draws_noise_once_per_hold(hold: int, draws: int) -> None:
+    """learner.exploration_hold = k: the training games draw each agent's Gumbel noise at steps 0, k, 2k, ... of
+    an episode (25 steps: 9 draws for k = 3) and act softmax(logits + held noise) in between; k = 1 is MADDPG's
+    fresh sample each step (``act``'s own draw)."""
+    ind = Individual(
+        GameConfig(n_agents=3), LearnerConfig(exploration_hold=hold, **SMALL), IndividualConfig(n_envs=4), seed=2
+    )
+    drawn: list[torch.Tensor] = []
+    draw = ind.learner.exploration_noise
+    ind.learner.exploration_noise = lambda b: drawn.append(draw(b)) or drawn[-1]  # type: ignore[method-assign]
+    ind.train(4)  # one round of 4 games
+    assert len(drawn) == draws
+    if drawn:
+        assert drawn[0].shape == (3, 4, 5)
+        state = ind.envs.state
+        obs = observe(state.agent_pos, state.agent_vel, state.food_pos)
+        logits = ind.learner.policy(obs, ind.learner.owner_agents)
+        expected = torch.softmax(logits + drawn[-1], -1).transpose(0, 1)
+        assert torch.allclose(ind.learner.act(obs, noise=drawn[-1]), expected)

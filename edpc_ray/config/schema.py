@@ -107,6 +107,9 @@ class LearnerConfig(_Section):
         0, ge=0, description="length of that linear decay in updates (0: constant learning rates)"
     )
     lr_final: float = Field(0.1, gt=0, le=1, description="what the decay multiplies each learning rate by at its end")
+    exploration_hold: Int = Field(
+        1, gt=0, description="training games hold each agent's Gumbel noise for this many steps (1: fresh each step)"
+    )
     replay_capacity: Int = Field(1_000_000, gt=0, description="transitions (joint steps of one game)")
     dtype: Dtype = Field(
         "auto", description="auto (bf16 where native: CUDA, avx512_bf16 or AMX; else fp32) | float32 | bfloat16"
