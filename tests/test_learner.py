@@ -381,3 +381,12 @@ def test_bench_matmul_share_splits_matmul_time_from_the_rest() -> None:
     a, x = torch.randn(256, 256), torch.randn(1 << 16)
     assert matmul_share(lambda: [a @ a for _ in range(4)]) > 0.8
     assert matmul_share(lambda: [torch.relu(x) for _ in range(4)]) == 0.0
+
+
+def test_bench_learn_decays_over_the_second_half_of_the_budget_unless_set() -> None:
+    from edpc_ray.bench.learn import with_decay
+
+    learner = LearnerConfig()
+    decayed = with_decay(learner, 8000, {})
+    assert (decayed.lr_decay_start, decayed.lr_decay_updates) == (4000, 4000)
+    assert with_decay(learner, 8000, {"lr_decay_updates": 0}) is learner  # --set chose: kept as given

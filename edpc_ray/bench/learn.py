@@ -117,6 +117,15 @@ def format_table(cells: list[Cell]) -> str:
     return "\n".join(lines)
 
 
+def with_decay(learner: LearnerConfig, budget: int, overrides: dict[str, object]) -> LearnerConfig:
+    """The learner a cell trains with: unless ``--set`` chose a schedule, the learning rates decay over the second
+    half of the cell's ``budget`` of updates (as a stage's schedule does over the stage)."""
+    if "lr_decay_updates" in overrides:
+        return learner
+    start = budget // 2
+    return learner.model_copy(update={"lr_decay_start": start, "lr_decay_updates": budget - start})
+
+
 def parse_overrides(items: list[str]) -> dict[str, object]:
     """``name=value`` pairs for LearnerConfig fields, each value cast to the field's default's type."""
     defaults = LearnerConfig()
@@ -154,13 +163,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         print(machine_header("learn"), flush=True)
         print(f"learner: {learner}", flush=True)
+        if "lr_decay_updates" not in overrides:
+            print("learning rates: constant for the first half of each cell's update budget, then linear down to "
+                  f"{learner.lr_final:g}x at its end (the stage schedule; --set lr_decay_updates=0: constant)",
+                  flush=True)  # fmt: skip
         print(f"{args.envs} games, validation on {args.validation} fixed noise-free games every {args.chunk} "
               f"episodes, seed {args.seed}", flush=True)  # fmt: skip
         cells = []
         for n in args.agents:
             for sigma in args.sigmas:
                 budget = args.updates or DEFAULT_UPDATES.get(n, 6000)
-                cells.append(learning_curve(n, sigma, learner, budget, n_envs=args.envs, chunk_episodes=args.chunk,
+                cell_learner = with_decay(learner, budget, overrides)
+                cells.append(learning_curve(n, sigma, cell_learner, budget, n_envs=args.envs, chunk_episodes=args.chunk,
                                             validation_episodes=args.validation, seed=args.seed))  # fmt: skip
     finally:
         torch.set_num_threads(threads)
