@@ -9,11 +9,5 @@ env:
 curriculum:
   stage_agents: [3, 6]
   stage_episodes: [12800, 1600]
-learner:
-  hidden: 32
-  batch_size: 256
-  warmup_transitions: 2048
-  lr_actor: 3.0e-3
-  lr_nature: 1.0e-2
 evolution:
   test_episodes: 500

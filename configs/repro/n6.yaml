@@ -32,3 +32,7 @@ learner:
   warmup_transitions: 2048
   lr_actor: 3.0e-3
   lr_nature: 1.0e-2
+  # the learner every record in results/repro/ was made with (the defaults have changed since: README, Learning)
+  gamma: 0.95
+  food_relations: false
+  entity_embed: 0

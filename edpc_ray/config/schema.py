@@ -77,23 +77,28 @@ class _Section(BaseModel):
 
 
 class LearnerConfig(_Section):
-    """RA-MADDPG and its variants (paper section III; defaults from the public MADDPG/EPC/R-MADDPG code)."""
+    """RA-MADDPG and its variants (paper section III). The paper gives no learner hyperparameters; the defaults are
+    the public MADDPG/EPC/R-MADDPG code's except where ``python -m edpc_ray.bench learn`` measured as good at less
+    cost (README, "Learning"): hidden 32 and batch 256 (not 64 and 1024: the same scores at a quarter of the
+    cost), lr actor 3e-3 and nature 1e-2, a 2,048-transition warm-up. ``food_relations`` + ``entity_embed=16``
+    score higher at N = 3 on most seeds but cost 1.8x (N = 3) to 4x (N = 12) per update: an option, not the
+    default."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
         "ra_maddpg", description="maddpg | r_maddpg (MLP nets) | a_maddpg (EPC) | ra_maddpg (attention)"
     )
-    hidden: Int = Field(64, gt=0, description="width of every hidden layer and embedding")
-    lr_actor: float = Field(1e-3, gt=0)
+    hidden: Int = Field(32, gt=0, description="width of every hidden layer and embedding")
+    lr_actor: float = Field(3e-3, gt=0)
     lr_critic: float = Field(1e-2, gt=0)
-    lr_nature: float = Field(1e-3, gt=0)
+    lr_nature: float = Field(1e-2, gt=0)
     gamma: float = Field(0.95, ge=0, le=1)
     tau: float = Field(0.01, ge=0, le=1, description="Polyak rate of the target networks")
-    batch_size: Int = Field(1024, gt=0)
+    batch_size: Int = Field(256, gt=0)
     update_every: Int = Field(
         100, gt=0, description="one update of all agents per this many collected transitions (joint steps)"
     )
-    warmup_transitions: Int = Field(25_600, ge=0, description="transitions in the replay before the first update")
+    warmup_transitions: Int = Field(2048, ge=0, description="transitions in the replay before the first update")
     grad_clip: float = Field(0.5, gt=0, description="per-agent gradient-norm clip")
     logit_penalty: float = Field(1e-3, ge=0, description="actor regulariser on the policy's logits")
     nature_lambda: float = Field(1.0, ge=0, description="lambda of the nature loss MSE(r^, r~) + lambda * mean(r^)")
