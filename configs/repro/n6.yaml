@@ -11,8 +11,9 @@
 #   stage 1 and half this stage 2: 5 min 13 s for K = 3 on 2 cores, 2026-12-16, Xeon with AVX-512 + AMX), so that
 #   one sigma (4 algorithms x 3 seeds) takes about an hour on 2 cores. The baselines train 16,000 episodes at N = 6.
 # - learner: the learning test's settings (tests/test_learning.py: hidden 32, batch 256, 2,048-transition
-#   warm-up, lr actor 3e-3 / nature 1e-2), which learn within this budget; the paper does not give them, and the
-#   code defaults (hidden 64, batch 1024, 25,600-transition warm-up) would spend the reduced stages warming up.
+#   warm-up, lr actor 3e-3 / nature 1e-2), which learn within this budget; the paper does not give them. They are
+#   the code's defaults since 2026-12-16 (before: hidden 64, batch 1024, 25,600-transition warm-up, which would
+#   spend the reduced stages warming up); pinned here, with gamma and the entity keys, so the records stay reproducible.
 # - one update of all agents per 100 collected transitions (the paper: "updated every 10^3 episode").
 # Fill Table I's N = 6 rows for one sigma (here 3), then all four; existing records are skipped, so the same
 # command resumes a partly filled table on any machine (run from the repository root; commit results/repro/):
