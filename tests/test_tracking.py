@@ -44,7 +44,7 @@ def test_edpc_params_mark_only_what_did_not_apply(tmp_path):
     assert p["curriculum.stage_agents"] == "[3, 6]" and p["env.n_agents"] == "6"
     assert p["evolution.mutation"] == "True" and p["evolution.mutation_prob"] == "0.25"
     assert p["evolution.selection_alpha"] == "3.0" and p["evolution.top_n"] == UNUSED
-    assert p["learner.lr_nature"] == "0.001"
+    assert p["learner.lr_nature"] == "0.01"  # applies (ra_maddpg has a nature actor): its value, the default
     epc = run_params(smoke_config(tmp_path, "algorithm=epc"))
     assert epc["evolution.top_n"] == "2" and epc["evolution.selection_alpha"] == UNUSED
     assert epc["evolution.mutation_prob"] == UNUSED and epc["learner.nature_lambda"] == UNUSED
