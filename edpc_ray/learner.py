@@ -214,6 +214,16 @@ class AgentSetLearner(nn.Module):
             actions = torch.softmax(logits + noise, -1)
         return actions.transpose(0, 1)
 
+    @torch.no_grad()
+    def action_distribution(self, obs: EntityObs) -> tuple[Tensor, Tensor]:
+        """For obs with leading [B, N]: each agent's mean entropy (nats) of softmax(logits), [N] (ln 5 = uniform,
+        0 = always one action), and its mean probability of each action, [N, 5]. An action whose probability
+        stays near 0 everywhere is dead: its logit gradient is proportional to that probability, so it does not
+        come back (``logit_penalty`` pulls it back)."""
+        logp = torch.log_softmax(self.policy(obs, self.owner_agents).float(), -1)  # [N, B, 5]
+        p = logp.exp()
+        return -(p * logp).sum(-1).mean(1), p.mean(1)
+
     def exploration_noise(self, batch_size: int) -> Tensor:
         """Gumbel noise [N, B, 5] from the learner's generator, for ``act(..., noise=)`` over several steps."""
         return gumbel_noise((self.n_agents, batch_size, N_ACTIONS), self.generator, self.device)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import platform
 from collections.abc import Callable
 from pathlib import Path
@@ -245,10 +246,24 @@ def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:
     out = capsys.readouterr().out
     assert "edpc_ray bench learn: CPU" in out and "torch thread" in out
     assert "upd@50%" in out and "fin/best" in out and "nearest food" in out
+    assert "entropy" in out and "dead actions" in out
     table = out.split("claimed\n")[-1].strip().splitlines()
     assert len(table) == 1 and table[0].split()[:2] == ["2", "0"]
     nearest, claimed = (float(x) for x in table[0].split()[-2:])  # fractions of the way, random 0, scripted 1
     assert 0.2 < nearest < claimed <= 1.05
+
+
+def test_action_distribution_reports_entropy_and_dead_actions() -> None:
+    learner, batch = _learner(), _batch()
+    entropy, probs = learner.action_distribution(batch.obs)
+    assert entropy.shape == (N_AGENTS,) and probs.shape == (N_AGENTS, 5)
+    assert bool(((entropy > 0) & (entropy <= math.log(5) + 1e-6)).all())
+    assert torch.allclose(probs.sum(-1), torch.ones(N_AGENTS))
+    with torch.no_grad():
+        learner.policy.head.bias[1, 0] = -50.0  # agent 1 never takes action 0
+    entropy_after, probs_after = learner.action_distribution(batch.obs)
+    assert float(probs_after[1, 0]) < 1e-6 and float(probs_after[0, 0]) > 0.01
+    assert float(entropy_after[1]) < float(entropy[1]) and torch.equal(entropy_after[0], entropy[0])
 
 
 def test_bench_learn_overrides() -> None:

@@ -8,7 +8,9 @@ excluded) to first reach 50 % and 80 %, the best fraction and where, and the fin
 ``FINAL_CHECKS`` validations) after the budget of updates. Two heuristics scored on the same games place the
 learned fraction: every agent to its nearest food ("nearest", no coordination: what the per-agent distance term
 alone asks for) and every agent to the food it is the closest agent to ("claimed", decentralised coordination
-that a policy with ``food_relations`` can express); see ``edpc_ray.policies``.
+that a policy with ``food_relations`` can express); see ``edpc_ray.policies``. Each check also prints the policy's
+mean action entropy on the validation games' first states and its dead actions there ((agent, action) pairs of
+mean probability below 1 %): an action the actor drove to ~0 early gets no gradient back (README, "Learning").
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import torch
 
 from edpc_ray.bench import machine_header
 from edpc_ray.config import IndividualConfig, LearnerConfig
-from edpc_ray.envs.food_collection import GameConfig
+from edpc_ray.envs.food_collection import FoodCollection, GameConfig
 from edpc_ray.individual import Individual
 
 DEFAULT_AGENTS, DEFAULT_SIGMAS = (3, 6), (0.0, 3.0)
@@ -29,7 +31,13 @@ DEFAULT_UPDATES = {3: 8000, 6: 6000}  # per N; ~2x the updates to the best seen 
 THRESHOLDS = (0.5, 0.8)
 FINAL_CHECKS = 3  # the final fraction is the mean of the last this many validations
 VALIDATION_SEED = 12345  # the fixed noise-free games every validation plays
+DEAD_ACTION_P = 0.01
 TARGETS = {3: 0.8, 6: 0.7}  # issue 9: best fraction, with final >= 95 % of best
+
+
+def fraction_of(score: float, random: float, scripted: float) -> float:
+    """How far ``score`` is from the random policy's towards the scripted one's: 0 = random, 1 = scripted."""
+    return (score - random) / (scripted - random)
 
 
 class Check(NamedTuple):
@@ -37,6 +45,8 @@ class Check(NamedTuple):
     train_s: float  # training seconds so far (validation excluded)
     score: float  # mean per-agent true episode reward
     fraction: float  # (score - random) / (scripted - random)
+    entropy: float = float("nan")  # the policy's mean action entropy (nats) on the validation games' first states
+    dead_actions: int = 0  # (agent, action) pairs of mean probability < DEAD_ACTION_P there
 
 
 class Cell(NamedTuple):
@@ -49,7 +59,7 @@ class Cell(NamedTuple):
     claimed: float = float("nan")
 
     def fraction(self, score: float) -> float:
-        return (score - self.random) / (self.scripted - self.random)
+        return fraction_of(score, self.random, self.scripted)
 
     def first(self, fraction: float) -> Check | None:
         return next((c for c in self.checks if c.fraction >= fraction), None)
@@ -78,9 +88,11 @@ def learning_curve(
     random, scripted = score("random"), score("scripted")
     nearest, claimed = score("nearest"), score("claimed")
     if log:
-        near, claim = ((x - random) / (scripted - random) for x in (nearest, claimed))
+        near, claim = (fraction_of(x, random, scripted) for x in (nearest, claimed))
         print(f"    N={n_agents} sigma={sigma:g}: random {random:.1f}, scripted {scripted:.1f}; heuristics (fraction "
               f"of the way): nearest food {near:.2f}, claimed food {claim:.2f}", flush=True)  # fmt: skip
+    first_obs = FoodCollection(ind.game, validation_episodes, seed=VALIDATION_SEED, device=ind.device,
+                               check=False).reset()  # fmt: skip
     checks: list[Check] = []
     train_s = 0.0
     while ind.updates < updates:
@@ -88,10 +100,14 @@ def learning_curve(
         ind.train(chunk_episodes)
         train_s += time.perf_counter() - start
         s = score("learned")
-        checks.append(Check(ind.updates, train_s, s, (s - random) / (scripted - random)))
+        entropy, probs = ind.learner.action_distribution(first_obs)
+        check = Check(ind.updates, train_s, s, fraction_of(s, random, scripted), entropy.mean().item(),
+                      int((probs < DEAD_ACTION_P).sum()))  # fmt: skip
+        checks.append(check)
         if log:
             print(f"    N={n_agents} sigma={sigma:g}: {ind.updates:>6} updates {train_s:>7.1f} s  score {s:>6.1f}  "
-                  f"fraction {checks[-1].fraction:>5.2f}", flush=True)  # fmt: skip
+                  f"fraction {check.fraction:>5.2f}  entropy {check.entropy:.2f}  dead actions "
+                  f"{check.dead_actions}/{probs.numel()}", flush=True)  # fmt: skip
     return Cell(n_agents, sigma, random, scripted, tuple(checks), nearest, claimed)
 
 
