@@ -172,7 +172,8 @@ class AgentSetLearner(nn.Module):
         self.dtype = resolve_dtype(config.dtype, device)  # what the update's autocast runs in
         self.policy, self.critic, nature = build_networks(
             config.attention, n_agents, n_agents, n_foods, config.hidden,
-            food_relations=config.food_relations, entity_embed=config.entity_embed, generator=init_generator,
+            food_relations=config.food_relations, entity_embed=config.entity_embed,
+            critic_entity_embed=config.entity_embed if config.entity_embed_critic else 0, generator=init_generator,
         )  # fmt: skip
         self.nature = nature if config.nature else None
         self.policy_target, self.critic_target, self.nature_target = (

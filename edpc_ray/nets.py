@@ -379,16 +379,18 @@ class MLPCritic(nn.Module):
 
 def build_networks(
     attention: bool, owners: int, n_agents: int, n_foods: int, hidden: int, heads: int = DEFAULT_HEADS,
-    food_relations: bool = False, entity_embed: int = 0, *, generator: torch.Generator,
+    food_relations: bool = False, entity_embed: int = 0, critic_entity_embed: int | None = None, *,
+    generator: torch.Generator,
 ) -> tuple[nn.Module, nn.Module, nn.Module]:  # fmt: skip
     """(policy, critic, nature) for one agent set, initialised from ``generator`` in that order; nature has the
-    critic's architecture (eq. 12)."""
+    critic's architecture (eq. 12). ``critic_entity_embed`` is the critic's and nature's embedding width
+    (default: ``entity_embed``, the policy's)."""
     if attention:
-        options = {"food_relations": food_relations, "entity_embed": entity_embed, "generator": generator}
+        critic_embed = entity_embed if critic_entity_embed is None else critic_entity_embed
         return (
-            AttentionPolicy(owners, hidden, heads, **options),
-            AttentionCritic(owners, hidden, heads, **options),
-            AttentionCritic(owners, hidden, heads, **options),
+            AttentionPolicy(owners, hidden, heads, food_relations, entity_embed, generator=generator),
+            AttentionCritic(owners, hidden, heads, food_relations, critic_embed, generator=generator),
+            AttentionCritic(owners, hidden, heads, food_relations, critic_embed, generator=generator),
         )
     obs_dim = flat_obs_dim(n_agents, n_foods)
     return (

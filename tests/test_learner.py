@@ -405,3 +405,20 @@ def test_bench_learn_decays_over_the_second_half_of_the_budget_unless_set() -> N
     decayed = with_decay(learner, 8000, {})
     assert (decayed.lr_decay_start, decayed.lr_decay_updates) == (4000, 4000)
     assert with_decay(learner, 8000, {"lr_decay_updates": 0}) is learner  # --set chose: kept as given
+
+
+def test_entity_embedding_can_be_the_policys_alone() -> None:
+    """``entity_embed_critic=false``: the policy embeds entities, the critic and the nature actor keep linear keys
+    (their O x M x N tokens are where an embedding costs); the agent dicts carry exactly those weights."""
+    both = _learner(food_relations=True, entity_embed=8)
+    policy_only = _learner(food_relations=True, entity_embed=8, entity_embed_critic=False)
+    for learner, critic_embeds in ((both, True), (policy_only, False)):
+        assert learner.policy.encoder.food_attention.embed is not None
+        for net in (learner.critic, learner.nature, learner.critic_target):
+            assert (net.encoder.food_attention.embed is not None) is critic_embeds
+            assert (net.encoder.other_attention.embed is not None) is critic_embeds
+    keys = set(policy_only.agent_state(0))
+    assert "policy/encoder.food_attention.embed.weight" in keys
+    assert not any(k.startswith(("critic", "nature")) and ".embed." in k for k in keys)
+    stats = policy_only.update(_batch())
+    assert math.isfinite(stats.critic_loss) and math.isfinite(stats.actor_loss)

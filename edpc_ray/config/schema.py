@@ -125,6 +125,11 @@ class LearnerConfig(_Section):
     entity_embed: Int = Field(
         0, ge=0, description="attention: width of the per-entity embedding keys/values come from (0: linear keys)"
     )
+    entity_embed_critic: bool = Field(
+        True,
+        description="attention: the critic and nature actor embed entities too (false: only the policy; the "
+        "critic's O x M x N tokens make its embedding the costly one)",
+    )
 
     @property
     def attention(self) -> bool:
