@@ -81,8 +81,10 @@ class LearnerConfig(_Section):
     the public MADDPG/EPC/R-MADDPG code's except where ``python -m edpc_ray.bench learn`` measured as good at less
     cost (README, "Learning"): hidden 32 and batch 256 (not 64 and 1024: the same scores at a quarter of the
     cost), lr actor 3e-3 and nature 1e-2, a 2,048-transition warm-up. ``food_relations`` + ``entity_embed=16``
-    score higher at N = 3 on most seeds but cost 1.8x (N = 3) to 4x (N = 12) per update: an option, not the
-    default."""
+    score higher at N = 3 on most seeds but cost 1.8x (N = 3) to 4x (N = 12) per update; with
+    ``entity_embed_critic=false`` (the policy's embedding alone) a whole paper run costs ~1.25x the defaults'. With
+    either, ``logit_penalty=0.01`` keeps actions from dying early (README, "Dead actions"); neither is the default:
+    no setting beat the defaults on every seed."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
