@@ -220,7 +220,7 @@ class AgentSetLearner(nn.Module):
         """For obs with leading [B, N]: each agent's mean entropy (nats) of softmax(logits), [N] (ln 5 = uniform,
         0 = always one action), and its mean probability of each action, [N, 5]. An action whose probability
         stays near 0 everywhere is dead: its logit gradient is proportional to that probability, so it does not
-        come back (``logit_penalty`` pulls it back)."""
+        come back. (A larger ``logit_penalty`` delays the saturation; measured, it did not revive a dead action.)"""
         logp = torch.log_softmax(self.policy(obs, self.owner_agents).float(), -1)  # [N, B, 5]
         p = logp.exp()
         return -(p * logp).sum(-1).mean(1), p.mean(1)

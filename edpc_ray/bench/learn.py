@@ -31,7 +31,7 @@ DEFAULT_UPDATES = {3: 8000, 6: 6000}  # per N; ~2x the updates to the best seen 
 THRESHOLDS = (0.5, 0.8)
 FINAL_CHECKS = 3  # the final fraction is the mean of the last this many validations
 VALIDATION_SEED = 12345  # the fixed noise-free games every validation plays
-DEAD_ACTION_P = 0.01
+DEAD_ACTION_P = 0.01  # an (agent, action) pair below this mean probability counts as dead
 TARGETS = {3: 0.8, 6: 0.7}  # issue 9: best fraction, with final >= 95 % of best
 
 

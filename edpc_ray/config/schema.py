@@ -83,8 +83,8 @@ class LearnerConfig(_Section):
     cost), lr actor 3e-3 and nature 1e-2, a 2,048-transition warm-up. ``food_relations`` + ``entity_embed=16``
     score higher at N = 3 on most seeds but cost 1.8x (N = 3) to 4x (N = 12) per update; with
     ``entity_embed_critic=false`` (the policy's embedding alone) a whole paper run costs ~1.25x the defaults'. With
-    either, ``logit_penalty=0.01`` keeps actions from dying early (README, "Dead actions"); neither is the default:
-    no setting beat the defaults on every seed."""
+    either, ``logit_penalty=0.01`` delays the policy's early saturation (README, "Dead actions"); neither is the
+    default: no setting beat the defaults on every seed."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
