@@ -16,7 +16,7 @@ from torch import Tensor
 
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import EntityObs, FoodCollection, GameConfig, GameState
-from edpc_ray.learner import AgentSetLearner, lr_scale
+from edpc_ray.learner import AgentSetLearner, actor_due, lr_scale
 from edpc_ray.policies import claimed_food_actions, nearest_food_actions, scripted_actions, uniform_actions
 from edpc_ray.replay import Replay
 from edpc_ray.rollout import Episode, Policy
@@ -38,7 +38,7 @@ class TrainReport:
     env_steps_per_s: float
     updates_per_s: float
     critic_loss: float  # means over this call's updates (nan before the warm-up ends)
-    actor_loss: float
+    actor_loss: float  # over the updates that stepped the policy (nan while actor_warmup holds it)
     nature_loss: float
     mean_reward: float  # mean per-agent episode reward the agents received (noisy)
     mean_true_reward: float
@@ -159,7 +159,8 @@ class Individual:
             if cfg.lr_decay_updates:  # a function of the stage's update count, so a restored run continues it
                 self.learner.set_lr_scale(lr_scale(self.updates, cfg.lr_decay_start, cfg.lr_decay_updates,
                                                    cfg.lr_final))  # fmt: skip
-            s = self.learner.update(self.replay.sample(cfg.batch_size))
+            actor = actor_due(self.updates, cfg.actor_warmup, cfg.actor_delay)
+            s = self.learner.update(self.replay.sample(cfg.batch_size), actor=actor)
             losses.append((s.critic_loss, s.actor_loss, s.nature_loss))
             self._pending -= cfg.update_every
             self.updates += 1
@@ -235,6 +236,16 @@ class Individual:
         self.envs._noise_rng.set_state(g["noise"])
 
 
+def mean_of_made(losses: list[tuple[float, ...]], width: int = 3) -> np.ndarray:
+    """Each column's mean over the updates that made that step (nan entries: a step not made, e.g. the policy's
+    during ``actor_warmup``); nan where none did."""
+    table = np.asarray(losses, dtype=float).reshape(-1, width)
+    made = ~np.isnan(table)
+    total = np.where(made, table, 0.0).sum(0)
+    count = made.sum(0)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
 class _Tally:
     """What a ``train`` call reports, summed as its rounds finish."""
 
@@ -256,7 +267,7 @@ class _Tally:
     def report(self, episode_length: int, updates: int) -> TrainReport:
         wall = max(time.perf_counter() - self.start, 1e-9)
         n, steps, n_updates = self.episodes, self.episodes * episode_length, updates - self.updates_before
-        mean_losses = np.mean(self.losses, axis=0) if self.losses else np.full(3, np.nan)
+        mean_losses = mean_of_made(self.losses)
         agent_true = (self.true_reward / n).tolist() if n else [math.nan] * len(self.true_reward)
         return TrainReport(
             episodes=n, env_steps=steps, updates=n_updates, wall_s=wall, env_steps_per_s=steps / wall,

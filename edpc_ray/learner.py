@@ -110,6 +110,19 @@ def lr_scale(updates: int, start: int, length: int, final: float) -> float:
     return max(final, 1.0 - (1.0 - final) * (updates - start) / length)
 
 
+def policy_entropy(logits: Tensor) -> Tensor:
+    """Entropy (nats) of softmax(logits) over the last dimension. Its gradient on an action's logit is
+    -p (log p + H): it fades with p, but as p log p, far slower than the Q gradient's p."""
+    logp = torch.log_softmax(logits, -1)
+    return -(logp.exp() * logp).sum(-1)
+
+
+def actor_due(updates: int, warmup: int, delay: int) -> bool:
+    """Whether the update made after ``updates`` updates of a stage steps the policy: not in the first ``warmup``
+    (the critic learns first), then once every ``delay`` updates (TD3's delayed policy update)."""
+    return updates >= warmup and (updates - warmup) % delay == 0
+
+
 def polyak_update(online: nn.Module, target: nn.Module, tau: float) -> None:
     """target <- (1 - tau) target + tau online."""
     with torch.no_grad():
@@ -234,8 +247,9 @@ class AgentSetLearner(nn.Module):
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def update(self, batch: Batch) -> UpdateStats:
-        """One step of nature, critic and actor for all agents (eqs. 8-11), then the target networks."""
+    def update(self, batch: Batch, actor: bool = True) -> UpdateStats:
+        """One step of nature, critic and (when ``actor``) the policy, for all agents (eqs. 8-11), then the target
+        networks. Without the policy's step its loss is nan."""
         nature_loss = nature_mean = float("nan")
         reward = batch.reward.transpose(0, 1)  # [N, M], the received (noisy) reward
         if self.nature is not None:
@@ -246,7 +260,7 @@ class AgentSetLearner(nn.Module):
                     r_hat = self.nature_target(batch.obs, batch.actions, self.owner_agents).float()
             reward = r_hat  # eq. 11: the nature actor's reward replaces the received one
         q_mean, critic_loss = self.critic_step(batch, self.critic_target_value(batch, reward))
-        actor_loss = self.actor_step(batch)
+        actor_loss = self.actor_step(batch) if actor else float("nan")
         for _, online, target in self.roles():
             polyak_update(online, target, self.config.tau)
         return UpdateStats(critic_loss, actor_loss, nature_loss, q_mean, nature_mean)
@@ -282,14 +296,18 @@ class AgentSetLearner(nn.Module):
 
     def actor_step(self, batch: Batch) -> float:
         """Eq. 9: ascend Q_i(s, a_1..pi_i(o_i)..a_N) (only agent i's own action from its current policy), with
-        the critic frozen, plus the logit penalty. Returns the loss per agent."""
+        the critic frozen, plus the logit penalty and minus ``entropy_bonus`` x the policy's entropy. Returns the
+        loss per agent."""
+        cfg = self.config
         self.critic.requires_grad_(False)
         try:
             with self._autocast():
                 logits = self.policy(batch.obs, self.owner_agents)  # [N, M, 5]
                 own_actions = gumbel_softmax(logits, self.generator)
                 q = self.critic(batch.obs, batch.actions, self.owner_agents, own_actions=own_actions).float()
-            loss = -q.mean(1).sum() + self.config.logit_penalty * logits.float().square().mean((1, 2)).sum()
+            loss = -q.mean(1).sum() + cfg.logit_penalty * logits.float().square().mean((1, 2)).sum()
+            if cfg.entropy_bonus:
+                loss = loss - cfg.entropy_bonus * policy_entropy(logits.float()).mean(1).sum()
         finally:
             self.critic.requires_grad_(True)
         self._step("policy", loss)

@@ -11,7 +11,7 @@ import torch
 
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import GameConfig, GameState, observe
-from edpc_ray.individual import Individual, TrainReport
+from edpc_ray.individual import Individual, TrainReport, mean_of_made
 from edpc_ray.learner import lr_scale
 from edpc_ray.policies import claimed_food_actions, nearest_food_actions, scripted_actions
 
@@ -273,3 +273,30 @@ def test_exploration_hold_draws_noise_once_per_hold(hold: int, draws: int) -> No
         logits = ind.learner.policy(obs, ind.learner.owner_agents)
         expected = torch.softmax(logits + drawn[-1], -1).transpose(0, 1)
         assert torch.allclose(ind.learner.act(obs, noise=drawn[-1]), expected)
+
+
+def test_actor_warmup_holds_the_policy_then_releases_it() -> None:
+    """With ``actor_warmup`` W the first W updates leave every policy weight alone (the critic still learns) and
+    report no actor loss; after W the policy moves."""
+    ind = Individual(
+        GameConfig(n_agents=3, noise_rate=1.0),
+        LearnerConfig(**{**SMALL, "actor_warmup": 10}),
+        IndividualConfig(n_envs=8),
+        seed=5,
+    )
+    policy = [p.detach().clone() for p in ind.learner.policy.parameters()]
+    critic = [p.detach().clone() for p in ind.learner.critic.parameters()]
+    report = ind.train(24)  # 24 x 25 steps = 600 transitions: 256 warm-up, then (600 - 256) // 50 = 6 updates
+    assert 0 < report.updates <= 10 and math.isnan(report.actor_loss) and math.isfinite(report.critic_loss)
+    assert all(torch.equal(p, q) for p, q in zip(ind.learner.policy.parameters(), policy, strict=True))
+    assert not all(torch.equal(p, q) for p, q in zip(ind.learner.critic.parameters(), critic, strict=True))
+    report = ind.train(40)
+    assert ind.updates > 10 and math.isfinite(report.actor_loss)
+    assert not all(torch.equal(p, q) for p, q in zip(ind.learner.policy.parameters(), policy, strict=True))
+
+
+def test_mean_of_made_skips_the_steps_not_made() -> None:
+    nan = math.nan
+    out = mean_of_made([(1.0, nan, nan), (3.0, 2.0, nan)])
+    assert out[0] == 2.0 and out[1] == 2.0 and math.isnan(out[2])
+    assert all(math.isnan(x) for x in mean_of_made([]))

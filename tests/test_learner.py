@@ -17,11 +17,13 @@ from edpc_ray.envs.food_collection import observe
 from edpc_ray.envs.uncertainty import RewardNoise
 from edpc_ray.learner import (
     AgentSetLearner,
+    actor_due,
     clip_grad_norm_per_agent,
     cpu_flags,
     keep_freed_memory,
     lr_scale,
     native_bf16,
+    policy_entropy,
     polyak_update,
     resolve_dtype,
 )
@@ -319,8 +321,10 @@ def test_bfloat16_update_is_finite_and_close_to_float32() -> None:
     assert torch.nn.functional.cosine_similarity(step32, step16, dim=0) > 0.9
 
 
-@pytest.mark.parametrize("variant", ["ra_maddpg", "maddpg"])
-def test_per_agent_loop_reference_is_the_same_update(variant: str, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("variant", "entropy_bonus"), [("ra_maddpg", 0.0), ("maddpg", 0.0), ("ra_maddpg", 0.5)])
+def test_per_agent_loop_reference_is_the_same_update(
+    variant: str, entropy_bonus: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The benchmark's reference (1-owner networks updated one agent after another, as public MADDPG code does)
     computes the same update as the stacked learner: with deterministic actions (softmax instead of a Gumbel
     sample) and tau = 0 (its in-turn target updates then change nothing), every agent ends with the same weights."""
@@ -331,7 +335,7 @@ def test_per_agent_loop_reference_is_the_same_update(variant: str, monkeypatch: 
 
     monkeypatch.setattr("edpc_ray.learner.gumbel_softmax", softmax)
     monkeypatch.setattr(bench_learner, "gumbel_softmax", softmax)
-    stacked = _learner(variant=variant, tau=0.0)
+    stacked = _learner(variant=variant, tau=0.0, entropy_bonus=entropy_bonus)
     loop = bench_learner.PerAgentLoop(stacked)
     batch = _batch()
     stacked.update(batch)
@@ -422,3 +426,37 @@ def test_entity_embedding_can_be_the_policys_alone() -> None:
     assert not any(k.startswith(("critic", "nature")) and ".embed." in k for k in keys)
     stats = policy_only.update(_batch())
     assert math.isfinite(stats.critic_loss) and math.isfinite(stats.actor_loss)
+
+
+def test_actor_due_waits_out_the_warmup_then_steps_every_delay() -> None:
+    assert [actor_due(u, 0, 1) for u in range(4)] == [True] * 4  # the defaults: every update
+    assert [actor_due(u, 3, 1) for u in range(6)] == [False, False, False, True, True, True]
+    assert [actor_due(u, 2, 3) for u in range(9)] == [False, False, True, False, False, True, False, False, True]
+
+
+def test_policy_entropy_is_ln5_for_uniform_and_0_for_one_action() -> None:
+    h = policy_entropy(torch.tensor([[0.0] * 5, [0.0, 0.0, 0.0, 0.0, 60.0]]))
+    torch.testing.assert_close(h, torch.tensor([math.log(5), 0.0]), atol=1e-6, rtol=0)
+
+
+def test_update_without_the_actor_leaves_the_policy_and_trains_the_rest() -> None:
+    learner, batch = _learner(), _batch()
+    policy, critic, nature = _params(learner.policy), _params(learner.critic), _params(learner.nature)
+    stats = learner.update(batch, actor=False)
+    assert math.isnan(stats.actor_loss) and math.isfinite(stats.critic_loss) and math.isfinite(stats.nature_loss)
+    assert _same(_params(learner.policy), policy)
+    assert not _same(_params(learner.critic), critic) and not _same(_params(learner.nature), nature)
+
+
+def test_entropy_bonus_raises_the_policys_entropy() -> None:
+    """The same updates with and without the bonus: with a large beta the policy's entropy ends higher (and the
+    bonus enters the actor loss as -beta x entropy)."""
+    batch = _batch(samples=128)
+    entropies = []
+    for beta in (0.0, 5.0):
+        learner = _learner(entropy_bonus=beta, logit_penalty=0.0, lr_actor=3e-2)
+        for _ in range(20):
+            learner.update(batch)
+        entropies.append(learner.action_distribution(batch.obs)[0].mean().item())
+    assert entropies[1] > entropies[0] + 0.05, entropies
+    assert entropies[1] > 0.95 * math.log(5), entropies

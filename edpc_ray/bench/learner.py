@@ -24,7 +24,14 @@ from torch.utils.flop_counter import FlopCounterMode
 from edpc_ray.bench import best_rate, machine_header
 from edpc_ray.config import LearnerConfig
 from edpc_ray.envs.food_collection import observe
-from edpc_ray.learner import AgentSetLearner, clip_grad_norm_per_agent, make_adam, native_bf16, polyak_update
+from edpc_ray.learner import (
+    AgentSetLearner,
+    clip_grad_norm_per_agent,
+    make_adam,
+    native_bf16,
+    policy_entropy,
+    polyak_update,
+)
 from edpc_ray.nets import gumbel_softmax, owner_slice
 from edpc_ray.replay import Batch
 
@@ -114,7 +121,9 @@ class PerAgentLoop:
             logits = nets["policy"](batch.obs, me)
             q_pi = critic(batch.obs, batch.actions, me, own_actions=gumbel_softmax(logits, self.generator))
             critic.requires_grad_(True)
-            self._step(i, "policy", -q_pi.mean() + cfg.logit_penalty * logits.square().mean())
+            entropy = policy_entropy(logits).mean()
+            loss = -q_pi.mean() + cfg.logit_penalty * logits.square().mean() - cfg.entropy_bonus * entropy
+            self._step(i, "policy", loss)
             for role in ("policy", "critic", "nature"):
                 if nets[role] is not None:
                     polyak_update(nets[role], nets[f"{role}_target"], cfg.tau)

@@ -45,10 +45,10 @@ def measure(n_agents: int, rounds: int, learner: LearnerConfig, individual: Indi
     update_time = [0.0]
     update = ind.learner.update
 
-    def timed_update(batch: Batch) -> UpdateStats:
+    def timed_update(batch: Batch, actor: bool = True) -> UpdateStats:
         start = time.perf_counter()
         try:
-            return update(batch)
+            return update(batch, actor=actor)
         finally:
             update_time[0] += time.perf_counter() - start
 

@@ -103,6 +103,15 @@ class LearnerConfig(_Section):
     warmup_transitions: Int = Field(2048, ge=0, description="transitions in the replay before the first update")
     grad_clip: float = Field(0.5, gt=0, description="per-agent gradient-norm clip")
     logit_penalty: float = Field(1e-3, ge=0, description="actor regulariser on the policy's logits")
+    entropy_bonus: float = Field(
+        0.0, ge=0, description="beta: the actor ascends Q + beta * entropy of its softmax (0: MADDPG's actor loss)"
+    )
+    actor_warmup: Int = Field(
+        0, ge=0, description="updates of a stage that train the critic and nature actor only (the policy waits)"
+    )
+    actor_delay: Int = Field(
+        1, gt=0, description="the policy steps once per this many updates (TD3's delayed policy update; 1: every)"
+    )
     nature_lambda: float = Field(1.0, ge=0, description="lambda of the nature loss MSE(r^, r~) + lambda * mean(r^)")
     nature_reward: NatureReward = Field(
         "online", description="which Nat gives the critic target's reward (eq. 11): online | target (Nat')"
