@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from edpc_ray.envs.food_collection import flat_obs_dim, unflatten_obs
-from edpc_ray.nets import build_networks, gumbel_softmax
+from edpc_ray.nets import DEFAULT_HEADS, FOOD_FEATURES, FOOD_RELATION_FEATURES, build_networks, gumbel_softmax
 
 AgentWeights = dict[str, Tensor]  # as edpc_ray.individual.AgentWeights: "role/param" -> tensor
 _KEY = re.compile(r"agent(\d+)/(.+)")
@@ -77,6 +77,33 @@ def network_of(agents: list[AgentWeights]) -> tuple[str, int]:
         (attention, nature), "maddpg"
     )
     return variant, int(hidden)
+
+
+def architecture_of(agents: list[AgentWeights]) -> dict[str, Any]:
+    """The ``learner`` fields that shape a saved set's networks, read from its keys and shapes: variant, hidden,
+    food_relations, entity_embed and entity_embed_critic (a ``LearnerConfig`` built with them loads the set)."""
+    variant, hidden = network_of(agents)
+    fields: dict[str, Any] = {"variant": variant, "hidden": hidden}
+    if variant in ("maddpg", "r_maddpg"):
+        return fields
+    keys = agents[0]
+    embed = keys.get("policy/encoder.food_attention.embed.weight")
+    if embed is not None:  # [food features, embed width]
+        food_features = embed.shape[0]
+    else:  # keys are the raw features: the query maps to heads x features
+        food_features = keys["policy/encoder.food_attention.query.weight"].shape[1] // DEFAULT_HEADS
+    if food_features not in (FOOD_FEATURES, FOOD_RELATION_FEATURES):
+        raise ValueError(
+            f"not an agent set of this project: {food_features} food features (expected {FOOD_FEATURES}, or "
+            f"{FOOD_RELATION_FEATURES} with food_relations)"
+        )
+    fields["food_relations"] = food_features == FOOD_RELATION_FEATURES
+    fields["entity_embed"] = 0 if embed is None else int(embed.shape[1])
+    critic_keys = any(k.startswith("critic/") for k in keys)  # a set may hold its policies alone
+    fields["entity_embed_critic"] = (  # True (the default) where it shapes nothing
+        embed is None or not critic_keys or "critic/encoder.food_attention.embed.weight" in keys
+    )
+    return fields
 
 
 def assignment(set_size: int, n_agents: int) -> list[int]:
@@ -126,10 +153,14 @@ class AgentSetPolicy:
             raise ValueError(f"action_type must be 'continuous' or 'discrete', got {action_type!r}")
         self.set_size, self.n_agents = len(agents), n_agents
         self.n_foods = n_agents if n_foods is None else n_foods
-        self.variant, hidden = network_of(agents)
+        shape = architecture_of(agents)
+        self.variant = shape["variant"]
         players = fit_to_game(agents, n_agents, n_foods)
-        self.network = build_networks(self.variant in ("a_maddpg", "ra_maddpg"), n_agents, n_agents, self.n_foods,
-                                      hidden, generator=torch.Generator())[0]  # fmt: skip
+        self.network = build_networks(
+            self.variant in ("a_maddpg", "ra_maddpg"), n_agents, n_agents, self.n_foods, shape["hidden"],
+            food_relations=shape.get("food_relations", False), entity_embed=shape.get("entity_embed", 0),
+            generator=torch.Generator(),
+        )[0]  # fmt: skip
         with torch.no_grad():  # every initial weight is replaced by the players'
             for name, p in self.network.named_parameters():
                 p.copy_(torch.stack([a[f"policy/{name}"] for a in players]))

@@ -20,7 +20,7 @@ import numpy as np
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import GameConfig
 from edpc_ray.individual import Individual
-from edpc_ray.policy import AgentSetPolicy, AgentWeights, fit_to_game, network_of
+from edpc_ray.policy import AgentSetPolicy, AgentWeights, architecture_of, fit_to_game
 from edpc_ray.results import ZERO_SHOT_SCHEMA
 from edpc_ray.seeding import derive_seed
 
@@ -44,9 +44,8 @@ class ZeroShotRow:
 
 
 def evaluation_learner(agents: list[AgentWeights]) -> LearnerConfig:
-    """A learner config that fits the saved networks (variant, hidden) and allocates almost no replay."""
-    variant, hidden = network_of(agents)
-    return LearnerConfig(variant=variant, hidden=hidden, replay_capacity=1, batch_size=1, warmup_transitions=0)
+    """A learner config that fits the saved networks (``architecture_of``) and allocates almost no replay."""
+    return LearnerConfig(**architecture_of(agents), replay_capacity=1, batch_size=1, warmup_transitions=0)
 
 
 def score_agent_set(

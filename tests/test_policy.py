@@ -15,7 +15,15 @@ from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs import food_collection_v0
 from edpc_ray.envs.food_collection import FoodCollection, GameConfig, flatten_obs, unflatten_obs
 from edpc_ray.individual import Individual
-from edpc_ray.policy import AgentSetPolicy, assignment, fit_to_game, load_agent_set, network_of, save_agent_set
+from edpc_ray.policy import (
+    AgentSetPolicy,
+    architecture_of,
+    assignment,
+    fit_to_game,
+    load_agent_set,
+    network_of,
+    save_agent_set,
+)
 from edpc_ray.zero_shot import format_rows, score_agent_set
 
 LEARNER = LearnerConfig(hidden=32, batch_size=64, warmup_transitions=200, update_every=50, replay_capacity=10_000)
@@ -174,3 +182,37 @@ def test_cli_evaluate_records_rows_that_the_report_renders(
     for row, line in zip(printed, table[2:], strict=True):  # the report shows the numbers evaluate printed
         assert f"| {row[0]} | {row[1]} ± {row[3]} | {row[4]} | {row[5]} |" in line
     assert zero_shot_table(tmp_path / "nothing").startswith("_no zero-shot records")
+
+
+@pytest.mark.parametrize(
+    "shape",
+    [
+        {"food_relations": True, "entity_embed": 0, "entity_embed_critic": True},
+        {"food_relations": True, "entity_embed": 8, "entity_embed_critic": True},
+        {"food_relations": True, "entity_embed": 8, "entity_embed_critic": False},
+        {"food_relations": False, "entity_embed": 8, "entity_embed_critic": False},
+    ],
+)
+def test_sets_with_relations_or_embeddings_load_act_and_score(shape: dict[str, object], tmp_path: Path) -> None:
+    """A set saved from any attention architecture says its own shape (``architecture_of``), acts as its learner
+    does and scores at N = 3 and 6 (zero-shot), with nothing but the file."""
+    learner = LearnerConfig(hidden=16, replay_capacity=10, variant="ra_maddpg", **shape)  # type: ignore[arg-type]
+    ind = Individual(GameConfig(n_agents=3), learner, IndividualConfig(n_envs=1), seed=0)
+    path = save_agent_set(tmp_path / "set.safetensors", [ind.agent_weights(k) for k in range(3)])
+    agents = load_agent_set(path)
+    assert architecture_of(agents) == {"variant": "ra_maddpg", "hidden": 16, **shape}
+    policy_only = [{k: v for k, v in a.items() if k.startswith("policy/")} for a in agents]
+    assert architecture_of(policy_only)["entity_embed"] == shape["entity_embed"]
+    policy = AgentSetPolicy(path, 3)
+    obs = FoodCollection(GameConfig(n_agents=3), 5, seed=1).reset()
+    policy.generator.manual_seed(7)
+    expected = ind.learner.act(obs, generator=torch.Generator().manual_seed(7))
+    assert torch.equal(policy.actions(flatten_obs(obs)), expected)
+    rows = score_agent_set(agents, GameConfig(), [3, 6], episodes=4, seed=0)
+    assert all(math.isfinite(r.learned) for r in rows)
+
+
+def test_architecture_of_a_mlp_set_is_its_variant_and_width() -> None:
+    ind = Individual(GameConfig(n_agents=3), LearnerConfig(variant="r_maddpg", hidden=16, replay_capacity=10),
+                     IndividualConfig(n_envs=1), seed=0)  # fmt: skip
+    assert architecture_of([ind.agent_weights(k) for k in range(3)]) == {"variant": "r_maddpg", "hidden": 16}
