@@ -2,7 +2,8 @@
 
 A saved set is the safetensors file a run logs (``model/best_agents.safetensors``): keys
 ``agent<i>/<network>/<param>``, one agent dict per ``i`` as ``Individual.agent_weights`` gives it. The file alone
-says which networks the agents have (attention or MLP, with or without a nature actor, the hidden width).
+says which networks the agents have (attention or MLP, with or without a nature actor, the hidden width, the food
+relations and entity embeddings: ``architecture_of``).
 
 Zero-shot scale-up: attention networks have no weight that depends on N or L (population invariance), so a set of
 K agents plays a game of any N. The set is *tiled*: game agent i is played by set agent i mod K (a 3-agent set in
