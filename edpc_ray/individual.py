@@ -218,6 +218,7 @@ class Individual:
             "agents": [self.agent_weights(k) for k in range(self.n_agents)],
             "optimizers": {k: o.state_dict() for k, o in self.learner.optimizers.items()},
             "counters": (self.episodes_done, self.transitions, self.updates, self._pending, self._validations),
+            "entropy_beta": self.learner.entropy_beta.cpu().clone(),
             "generators": {
                 "learner": self.learner.generator.get_state(), "replay": self.replay.generator.get_state(),
                 "world": self.envs._world_rng.get_state(), "noise": self.envs._noise_rng.get_state(),
@@ -229,6 +230,8 @@ class Individual:
         for key, state in ckpt["optimizers"].items():
             self.learner.optimizers[key].load_state_dict(state)
         (self.episodes_done, self.transitions, self.updates, self._pending, self._validations) = ckpt["counters"]
+        if "entropy_beta" in ckpt:  # absent from checkpoints written before entropy_target existed
+            self.learner.entropy_beta = ckpt["entropy_beta"].to(self.device)
         g = ckpt["generators"]
         self.learner.generator.set_state(g["learner"])
         self.replay.generator.set_state(g["replay"])

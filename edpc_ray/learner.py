@@ -117,6 +117,16 @@ def policy_entropy(logits: Tensor) -> Tensor:
     return -(logp.exp() * logp).sum(-1)
 
 
+BETA_RATE = 0.01  # entropy_target: log beta moves by this x (target - entropy in nats) per policy step
+BETA_RANGE = (1e-4, 10.0)  # ... and stays within these
+
+
+def adapt_beta(beta: Tensor, entropy: Tensor, target: float) -> Tensor:
+    """SAC's temperature step, per agent: beta grows while the policy's entropy is below ``target`` and shrinks
+    above it (log beta += BETA_RATE x (target - entropy)), within BETA_RANGE."""
+    return (beta.log() + BETA_RATE * (target - entropy)).exp().clamp(*BETA_RANGE)
+
+
 def actor_due(updates: int, warmup: int, delay: int) -> bool:
     """Whether the update made after ``updates`` updates of a stage steps the policy: not in the first ``warmup``
     (the critic learns first), then once every ``delay`` updates (TD3's delayed policy update)."""
@@ -200,6 +210,11 @@ class AgentSetLearner(nn.Module):
         }
         if self.nature is not None:
             self.optimizers["nature"] = make_adam(self.nature.parameters(), config.lr_nature)
+        self.entropy_beta = self.initial_beta()
+
+    def initial_beta(self) -> Tensor:
+        """Each agent's entropy weight at the start of a stage: ``entropy_bonus`` ([N], on the device)."""
+        return torch.full((self.n_agents,), self.config.entropy_bonus, device=self.device)
 
     def base_lr(self, role: str) -> float:
         return {"policy": self.config.lr_actor, "critic": self.config.lr_critic, "nature": self.config.lr_nature}[role]
@@ -307,10 +322,13 @@ class AgentSetLearner(nn.Module):
                 q = self.critic(batch.obs, batch.actions, self.owner_agents, own_actions=own_actions).float()
             loss = -q.mean(1).sum() + cfg.logit_penalty * logits.float().square().mean((1, 2)).sum()
             if cfg.entropy_bonus:
-                loss = loss - cfg.entropy_bonus * policy_entropy(logits.float()).mean(1).sum()
+                entropy = policy_entropy(logits.float()).mean(1)  # [N]
+                loss = loss - (self.entropy_beta * entropy).sum()
         finally:
             self.critic.requires_grad_(True)
         self._step("policy", loss)
+        if cfg.entropy_target:
+            self.entropy_beta = adapt_beta(self.entropy_beta, entropy.detach(), cfg.entropy_target)
         return loss.item() / self.n_agents
 
     def _step(self, role: str, loss: Tensor) -> None:
@@ -352,6 +370,7 @@ class AgentSetLearner(nn.Module):
                 p.copy_(torch.stack([s[key] for s in states]).to(p.device, p.dtype))
         for role in self.optimizers:
             self.optimizers[role] = make_adam(getattr(self, role).parameters(), self.base_lr(role))
+        self.entropy_beta = self.initial_beta()
 
     def _named_stacked(self) -> dict[str, nn.Parameter]:
         out: dict[str, nn.Parameter] = {}

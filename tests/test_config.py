@@ -95,7 +95,7 @@ def test_a_quoted_number_is_refused_and_an_int_is_a_float(tmp_path):
 def test_sections_built_directly_raise_config_errors_and_are_frozen():
     with pytest.raises(ConfigError, match=r"learner\.variant must be one of maddpg, r_maddpg, a_maddpg, ra_maddpg"):
         LearnerConfig(variant="foo")
-    with pytest.raises(ConfigError, match=r"unknown key learner\.lrr in learner; allowed: batch_size, "):
+    with pytest.raises(ConfigError, match=r"unknown key learner\.lrr in learner; allowed: actor_delay, actor_warmup, batch_size, "):
         LearnerConfig(lrr=1)
     with pytest.raises(ValueError, match="frozen"):
         load_config(None).learner.hidden = 8  # type: ignore[misc]
@@ -259,3 +259,9 @@ def test_baselines_train_one_system_per_seed_unless_asked():
     assert load_config(root / "maddpg.yaml").evolution.population_size == 1
     for algorithm in ("edpc", "epc", "ra_epc", "ra_epc_mutation"):
         assert load_config(root / "paper.yaml", [f"algorithm={algorithm}"]).evolution.population_size == 3
+
+
+def test_entropy_target_needs_an_entropy_bonus_to_start_from() -> None:
+    with pytest.raises(ConfigError, match=r"learner\.entropy_target=0\.3 adapts beta from learner\.entropy_bonus"):
+        LearnerConfig(entropy_target=0.3)
+    assert LearnerConfig(entropy_target=0.3, entropy_bonus=0.03).entropy_target == 0.3

@@ -24,10 +24,12 @@ SMALL = {
 }  # fmt: skip
 
 
-def _individual(n_agents: int = 3, variant: str = "ra_maddpg", seed: int = 5, sigma: float = 1.0) -> Individual:
+def _individual(
+    n_agents: int = 3, variant: str = "ra_maddpg", seed: int = 5, sigma: float = 1.0, **learner: object
+) -> Individual:
     return Individual(
         GameConfig(n_agents=n_agents, noise_rate=sigma),
-        LearnerConfig(variant=variant, **SMALL),
+        LearnerConfig(variant=variant, **{**SMALL, **learner}),
         IndividualConfig(n_envs=8),
         seed=seed,
     )
@@ -49,17 +51,20 @@ def test_same_seed_same_numbers() -> None:
     assert _numbers(_individual(seed=6).train(8)) != _numbers(_individual().train(8))
 
 
-def test_checkpoint_restore_continues_identically() -> None:
+@pytest.mark.parametrize("learner", [{}, {"entropy_bonus": 0.05, "entropy_target": 1.5}])
+def test_checkpoint_restore_continues_identically(learner: dict[str, object]) -> None:
     """restore(checkpoint) on a fresh individual continues exactly as the original.
 
-    The checkpoint holds agents, optimisers, counters and generators; the replay is not in it (it refills), so
-    the fresh individual gets a copy of the replay as it was at the checkpoint.
+    The checkpoint holds agents, optimisers, counters, generators and the adaptive entropy weights; the replay is
+    not in it (it refills), so the fresh individual gets a copy of the replay as it was at the checkpoint.
     """
-    a = _individual()
+    a = _individual(**learner)
     a.train(32)
+    if learner:
+        assert not torch.equal(a.learner.entropy_beta, a.learner.initial_beta())  # it adapted: the test can fail
     ckpt, replay = copy.deepcopy(a.checkpoint()), copy.deepcopy(a.replay)
     expected = [_numbers(a.train(16)) for _ in range(2)]
-    b = _individual(seed=99)  # another seed: everything that matters must come from the checkpoint
+    b = _individual(seed=99, **learner)  # another seed: everything that matters must come from the checkpoint
     b.restore(ckpt)
     b.replay = replay
     assert [_numbers(b.train(16)) for _ in range(2)] == expected

@@ -16,8 +16,10 @@ from edpc_ray.config import VARIANTS, LearnerConfig
 from edpc_ray.envs.food_collection import observe
 from edpc_ray.envs.uncertainty import RewardNoise
 from edpc_ray.learner import (
+    BETA_RANGE,
     AgentSetLearner,
     actor_due,
+    adapt_beta,
     clip_grad_norm_per_agent,
     cpu_flags,
     keep_freed_memory,
@@ -460,3 +462,28 @@ def test_entropy_bonus_raises_the_policys_entropy() -> None:
         entropies.append(learner.action_distribution(batch.obs)[0].mean().item())
     assert entropies[1] > entropies[0] + 0.05, entropies
     assert entropies[1] > 0.95 * math.log(5), entropies
+
+
+def test_adapt_beta_rises_below_the_target_falls_above_and_stays_in_range() -> None:
+    beta = torch.tensor([0.03, 0.03, 5.0, 2e-4])
+    out = adapt_beta(beta, torch.tensor([0.1, 1.2, 0.0, 1.6]), target=0.5)
+    assert out[0] > beta[0] and out[1] < beta[1]
+    torch.testing.assert_close(out[0], beta[0] * math.exp(0.01 * 0.4))
+    for _ in range(2000):
+        beta = adapt_beta(beta, torch.tensor([0.0, 0.0, 1.6, 1.6]), target=0.5)
+    assert beta.tolist() == pytest.approx([BETA_RANGE[1]] * 2 + [BETA_RANGE[0]] * 2)
+
+
+def test_entropy_target_holds_the_policys_entropy_up_and_restarts_each_stage() -> None:
+    """With a target near uniform the per-agent weights grow while the policy is sharper than that; a new stage
+    (load_agent_states) starts them again at entropy_bonus."""
+    batch, entropies = _batch(samples=128), []
+    for target in (0.0, 1.5):
+        learner = _learner(entropy_bonus=0.01, entropy_target=target, lr_actor=3e-2)
+        for _ in range(100):
+            learner.update(batch)
+        entropies.append(learner.action_distribution(batch.obs)[0])
+    assert (learner.entropy_beta > 0.012).all()
+    assert (entropies[1] >= entropies[0] - 0.01).all() and entropies[1].mean() > entropies[0].mean() + 0.1
+    learner.load_agent_states([learner.agent_state(k) for k in range(N_AGENTS)])
+    assert torch.equal(learner.entropy_beta, torch.full((N_AGENTS,), 0.01))

@@ -106,6 +106,11 @@ class LearnerConfig(_Section):
     entropy_bonus: float = Field(
         0.0, ge=0, description="beta: the actor ascends Q + beta * entropy of its softmax (0: MADDPG's actor loss)"
     )
+    entropy_target: float = Field(
+        0.0, ge=0, le=1.6,
+        description="nats; > 0: each agent's beta adapts (starting at entropy_bonus) to hold its policy's mean "
+        "entropy near this (SAC's temperature); 0: beta stays entropy_bonus",
+    )  # fmt: skip
     actor_warmup: Int = Field(
         0, ge=0, description="updates of a stage that train the critic and nature actor only (the policy waits)"
     )
@@ -141,6 +146,15 @@ class LearnerConfig(_Section):
         description="attention: the critic and nature actor embed entities too (false: only the policy; the "
         "critic's O x M x N tokens make its embedding the costly one)",
     )
+
+    @model_validator(mode="after")
+    def _entropy(self) -> LearnerConfig:
+        if self.entropy_target > 0 and self.entropy_bonus <= 0:
+            raise ValueError(
+                f"learner.entropy_target={self.entropy_target:g} adapts beta from learner.entropy_bonus, which must "
+                "then be > 0 (e.g. 0.03)"
+            )
+        return self
 
     @property
     def attention(self) -> bool:
