@@ -117,14 +117,13 @@ def policy_entropy(logits: Tensor) -> Tensor:
     return -(logp.exp() * logp).sum(-1)
 
 
-BETA_RATE = 0.01  # entropy_target: log beta moves by this x (target - entropy in nats) per policy step
-BETA_RANGE = (1e-4, 10.0)  # ... and stays within these
+BETA_RANGE = (1e-4, 10.0)  # where entropy_target's adaptive beta stays
 
 
-def adapt_beta(beta: Tensor, entropy: Tensor, target: float) -> Tensor:
+def adapt_beta(beta: Tensor, entropy: Tensor, target: float, rate: float) -> Tensor:
     """SAC's temperature step, per agent: beta grows while the policy's entropy is below ``target`` and shrinks
-    above it (log beta += BETA_RATE x (target - entropy)), within BETA_RANGE."""
-    return (beta.log() + BETA_RATE * (target - entropy)).exp().clamp(*BETA_RANGE)
+    above it (log beta += rate x (target - entropy)), within BETA_RANGE."""
+    return (beta.log() + rate * (target - entropy)).exp().clamp(*BETA_RANGE)
 
 
 def actor_due(updates: int, warmup: int, delay: int) -> bool:
@@ -328,7 +327,7 @@ class AgentSetLearner(nn.Module):
             self.critic.requires_grad_(True)
         self._step("policy", loss)
         if cfg.entropy_target:
-            self.entropy_beta = adapt_beta(self.entropy_beta, entropy.detach(), cfg.entropy_target)
+            self.entropy_beta = adapt_beta(self.entropy_beta, entropy.detach(), cfg.entropy_target, cfg.entropy_rate)
         return loss.item() / self.n_agents
 
     def _step(self, role: str, loss: Tensor) -> None:

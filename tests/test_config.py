@@ -95,7 +95,8 @@ def test_a_quoted_number_is_refused_and_an_int_is_a_float(tmp_path):
 def test_sections_built_directly_raise_config_errors_and_are_frozen():
     with pytest.raises(ConfigError, match=r"learner\.variant must be one of maddpg, r_maddpg, a_maddpg, ra_maddpg"):
         LearnerConfig(variant="foo")
-    with pytest.raises(ConfigError, match=r"unknown key learner\.lrr in learner; allowed: actor_delay, actor_warmup, batch_size, "):
+    allowed = r"allowed: actor_delay, actor_warmup, batch_size, "
+    with pytest.raises(ConfigError, match=r"unknown key learner\.lrr in learner; " + allowed):
         LearnerConfig(lrr=1)
     with pytest.raises(ValueError, match="frozen"):
         load_config(None).learner.hidden = 8  # type: ignore[misc]

@@ -466,11 +466,11 @@ def test_entropy_bonus_raises_the_policys_entropy() -> None:
 
 def test_adapt_beta_rises_below_the_target_falls_above_and_stays_in_range() -> None:
     beta = torch.tensor([0.03, 0.03, 5.0, 2e-4])
-    out = adapt_beta(beta, torch.tensor([0.1, 1.2, 0.0, 1.6]), target=0.5)
+    out = adapt_beta(beta, torch.tensor([0.1, 1.2, 0.0, 1.6]), target=0.5, rate=0.01)
     assert out[0] > beta[0] and out[1] < beta[1]
     torch.testing.assert_close(out[0], beta[0] * math.exp(0.01 * 0.4))
     for _ in range(2000):
-        beta = adapt_beta(beta, torch.tensor([0.0, 0.0, 1.6, 1.6]), target=0.5)
+        beta = adapt_beta(beta, torch.tensor([0.0, 0.0, 1.6, 1.6]), target=0.5, rate=0.01)
     assert beta.tolist() == pytest.approx([BETA_RANGE[1]] * 2 + [BETA_RANGE[0]] * 2)
 
 

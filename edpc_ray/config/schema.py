@@ -111,6 +111,9 @@ class LearnerConfig(_Section):
         description="nats; > 0: each agent's beta adapts (starting at entropy_bonus) to hold its policy's mean "
         "entropy near this (SAC's temperature); 0: beta stays entropy_bonus",
     )  # fmt: skip
+    entropy_rate: float = Field(
+        0.01, gt=0, description="entropy_target: log beta moves by this x (target - entropy) per policy step"
+    )
     actor_warmup: Int = Field(
         0, ge=0, description="updates of a stage that train the critic and nature actor only (the policy waits)"
     )
