@@ -107,8 +107,13 @@ def learning_curve(
         if log:
             print(f"    N={n_agents} sigma={sigma:g}: {ind.updates:>6} updates {train_s:>7.1f} s  score {s:>6.1f}  "
                   f"fraction {check.fraction:>5.2f}  entropy {check.entropy:.2f}  dead actions "
-                  f"{check.dead_actions}/{probs.numel()}", flush=True)  # fmt: skip
+                  f"{check.dead_actions}/{probs.numel()}{_beta(ind)}", flush=True)  # fmt: skip
     return Cell(n_agents, sigma, random, scripted, tuple(checks), nearest, claimed)
+
+
+def _beta(ind: Individual) -> str:
+    """The agents' mean entropy weight, where the learner has one (``entropy_bonus``)."""
+    return f"  beta {ind.learner.entropy_beta.mean().item():.3g}" if ind.learner.config.entropy_bonus else ""
 
 
 def _reach(check: Check | None) -> str:
