@@ -84,7 +84,9 @@ class LearnerConfig(_Section):
     score higher at N = 3 on most seeds but cost 1.8x (N = 3) to 4x (N = 12) per update; with
     ``entity_embed_critic=false`` (the policy's embedding alone) a whole paper run costs ~1.25x the defaults'. With
     either, ``logit_penalty=0.01`` delays the policy's early saturation (README, "Dead actions"); neither is the
-    default: no setting beat the defaults on every seed."""
+    default: no setting beat the defaults on every seed, and they take off about twice as late. ``entropy_bonus``,
+    ``entropy_target``, ``actor_warmup`` and ``actor_delay`` are measured options (README, "An entropy bonus"):
+    the first three did not lift the mean over seeds."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
