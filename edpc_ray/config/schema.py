@@ -86,7 +86,7 @@ class LearnerConfig(_Section):
     either, ``logit_penalty=0.01`` delays the policy's early saturation (README, "Dead actions"); neither is the
     default: no setting beat the defaults on every seed, and they take off about twice as late. ``entropy_bonus``,
     ``entropy_target``, ``actor_warmup`` and ``actor_delay`` are measured options (README, "An entropy bonus"):
-    the first three did not lift the mean over seeds; ``actor_delay=2`` is a lead on two seeds."""
+    none of them lifted the mean over seeds."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
