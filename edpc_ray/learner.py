@@ -311,14 +311,24 @@ class AgentSetLearner(nn.Module):
     def actor_step(self, batch: Batch) -> float:
         """Eq. 9: ascend Q_i(s, a_1..pi_i(o_i)..a_N) (only agent i's own action from its current policy), with
         the critic frozen, plus the logit penalty and minus ``entropy_bonus`` x the policy's entropy. Returns the
-        loss per agent."""
+        loss per agent.
+
+        ``actor_gradient="gumbel"`` (MADDPG) evaluates Q at a Gumbel-softmax sample of pi_i and differentiates
+        through the critic; ``"expected"`` ascends E_{a ~ pi_i}[Q_i(.., e_a, ..)] = sum_a pi_i(a|o_i) Q_i(.., e_a, ..)
+        exactly, over the 5 one-hot own actions: a gradient with no sampling noise that compares all 5 actions
+        instead of following dQ/da at one sample (the critic is only evaluated, never differentiated)."""
         cfg = self.config
         self.critic.requires_grad_(False)
         try:
             with self._autocast():
                 logits = self.policy(batch.obs, self.owner_agents)  # [N, M, 5]
-                own_actions = gumbel_softmax(logits, self.generator)
-                q = self.critic(batch.obs, batch.actions, self.owner_agents, own_actions=own_actions).float()
+                if cfg.actor_gradient == "expected":
+                    with torch.no_grad():  # Q at each one-hot own action: constants for the policy's gradient
+                        q_all = self.critic.own_action_values(batch.obs, batch.actions, self.owner_agents)
+                    q = (torch.softmax(logits.float(), -1) * q_all.float()).sum(-1)  # [N, M]
+                else:
+                    own_actions = gumbel_softmax(logits, self.generator)
+                    q = self.critic(batch.obs, batch.actions, self.owner_agents, own_actions=own_actions).float()
             loss = -q.mean(1).sum() + cfg.logit_penalty * logits.float().square().mean((1, 2)).sum()
             if cfg.entropy_bonus:
                 entropy = policy_entropy(logits.float()).mean(1)  # [N]

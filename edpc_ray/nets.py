@@ -312,9 +312,41 @@ class AttentionCritic(nn.Module):
             h_own = enc(torch.cat([own.self_, own_actions], -1), own_foods, own_others)
         return self.head(h, h_own, owner_agents)
 
+    def own_action_values(self, obs: EntityObs, actions: Tensor, owner_agents: Tensor) -> Tensor:
+        """Q_i with owner o's own action replaced by each of the 5 one-hot actions: [O, M, 5] (the input of
+        ``actor_gradient="expected"``). The others' tokens are encoded once; the 5 own tokens of every sample
+        are encoded together, and eq. 13-15 score all 5 against the others' tokens in one bmm."""
+        foods, others = entity_features(obs, self.food_relations)
+        enc = self.encoder
+        h = enc.encode(enc.self_embed.shared(torch.cat([obs.self_, actions], -1)), foods, others)  # [O, M, N, H]
+        own = _per_owner(obs, owner_agents)
+        own_foods, own_others = entity_features(own, self.food_relations)
+        owners, m = own.self_.shape[:2]
+        eye = torch.eye(N_ACTIONS, device=actions.device, dtype=actions.dtype)
+        self_in = torch.cat([own.self_.unsqueeze(2).expand(-1, -1, N_ACTIONS, -1),
+                             eye.expand(owners, m, -1, -1)], -1)  # [O, M, 5, 4 + 5]  # fmt: skip
+        h_own = enc(self_in, own_foods.unsqueeze(2).expand(-1, -1, N_ACTIONS, -1, -1),
+                    own_others.unsqueeze(2).expand(-1, -1, N_ACTIONS, -1, -1))  # [O, M, 5, H]  # fmt: skip
+        return self.head(h, h_own, owner_agents)
+
     def head(self, h: Tensor, h_own: Tensor, owner_agents: Tensor) -> Tensor:
-        """Eqs. 12-15 from the encodings h [O, M, N, H] of every agent and h_own [O, M, H] of i -> [O, M]."""
+        """Eqs. 12-15 from the encodings h [O, M, N, H] of every agent and h_own [O, M, H] of i -> [O, M]; or
+        h_own [O, M, K, H] (K candidate own tokens per sample, scored against the same others) -> [O, M, K]."""
         owners, m, n, hidden = h.shape
+        if h_own.dim() == 4:  # K own tokens per sample: scores [O*M, N, K] in one bmm
+            k = h_own.shape[2]
+            if n > 1:
+                u = self.w_h(h_own).reshape(owners, m * k, hidden)
+                g = torch.bmm(u, self.w_l.weight.transpose(1, 2)).view(owners * m, k, hidden)  # W_l^T u per token
+                flat = h.reshape(owners * m, n, hidden)
+                scores = torch.bmm(flat, g.transpose(1, 2).to(flat.dtype)).view(owners, m, n, k)
+                is_own = F.one_hot(owner_agents, n).bool().view(owners, 1, n, 1)
+                alpha = torch.softmax(scores.masked_fill(is_own, float("-inf")), 2)  # eq. 14, over j != i
+                v = torch.bmm(alpha.view(owners * m, n, k).transpose(1, 2), flat).view(owners, m, k, hidden)
+            else:
+                v = torch.zeros_like(h_own)
+            out = F.relu(self.f2a(torch.cat([F.relu(self.f1(h_own)), v.to(h_own.dtype)], -1)))
+            return self.f2b(out).squeeze(-1)
         if n > 1:
             # eq. 15: beta_ij = (W_l h_ij + b_l) . u_i with u_i = W_h h_ii + b_h, i.e. h_ij . (W_l^T u_i) plus
             # b_l . u_i, which is the same for every j and cancels in the softmax of eq. 14
@@ -374,6 +406,18 @@ class MLPCritic(nn.Module):
             w_own = w[torch.arange(len(owner_agents), device=w.device), owner_agents]  # [O, 5, H]
             taken = actions.index_select(1, owner_agents).transpose(0, 1)
             pre = pre + torch.bmm(own_actions - taken, w_own)
+        return self.l3(F.relu(self.l2(F.relu(pre)))).squeeze(-1)
+
+    def own_action_values(self, obs: EntityObs, actions: Tensor, owner_agents: Tensor) -> Tensor:
+        """Q_i with owner o's own action replaced by each of the 5 one-hot actions: [O, M, 5]. The first layer
+        is linear in that action's block, so the 5 pre-activations are one pre-activation plus rows of W."""
+        m, n = actions.shape[:2]
+        x = torch.cat([flatten_obs(obs).reshape(m, -1), actions.reshape(m, -1)], -1)
+        w = self.l1.weight[:, n * self.obs_dim :].unflatten(1, (n, N_ACTIONS))  # [O, N, 5, H]
+        w_own = w[torch.arange(len(owner_agents), device=w.device), owner_agents]  # [O, 5, H]
+        taken = actions.index_select(1, owner_agents).transpose(0, 1)  # [O, M, 5]
+        base = self.l1.shared(x) - torch.bmm(taken, w_own)  # [O, M, H]: the own action's block removed
+        pre = base.unsqueeze(2) + w_own.unsqueeze(1).to(base.dtype)  # [O, M, 5, H]: + one-hot action a's row
         return self.l3(F.relu(self.l2(F.relu(pre)))).squeeze(-1)
 
 

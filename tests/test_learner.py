@@ -10,8 +10,10 @@ from pathlib import Path
 
 import pytest
 import torch
+import torch.nn.functional as F
 from torch import nn
 
+from edpc_ray.bench.learner import synthetic_batch
 from edpc_ray.config import VARIANTS, LearnerConfig
 from edpc_ray.envs.food_collection import observe
 from edpc_ray.envs.uncertainty import RewardNoise
@@ -323,9 +325,13 @@ def test_bfloat16_update_is_finite_and_close_to_float32() -> None:
     assert torch.nn.functional.cosine_similarity(step32, step16, dim=0) > 0.9
 
 
-@pytest.mark.parametrize(("variant", "entropy_bonus"), [("ra_maddpg", 0.0), ("maddpg", 0.0), ("ra_maddpg", 0.5)])
+@pytest.mark.parametrize(
+    ("variant", "entropy_bonus", "actor_gradient"),
+    [("ra_maddpg", 0.0, "gumbel"), ("maddpg", 0.0, "gumbel"), ("ra_maddpg", 0.5, "gumbel"),
+     ("ra_maddpg", 0.0, "expected"), ("r_maddpg", 0.0, "expected")],
+)  # fmt: skip
 def test_per_agent_loop_reference_is_the_same_update(
-    variant: str, entropy_bonus: float, monkeypatch: pytest.MonkeyPatch
+    variant: str, entropy_bonus: float, actor_gradient: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The benchmark's reference (1-owner networks updated one agent after another, as public MADDPG code does)
     computes the same update as the stacked learner: with deterministic actions (softmax instead of a Gumbel
@@ -337,7 +343,7 @@ def test_per_agent_loop_reference_is_the_same_update(
 
     monkeypatch.setattr("edpc_ray.learner.gumbel_softmax", softmax)
     monkeypatch.setattr(bench_learner, "gumbel_softmax", softmax)
-    stacked = _learner(variant=variant, tau=0.0, entropy_bonus=entropy_bonus)
+    stacked = _learner(variant=variant, tau=0.0, entropy_bonus=entropy_bonus, actor_gradient=actor_gradient)
     loop = bench_learner.PerAgentLoop(stacked)
     batch = _batch()
     stacked.update(batch)
@@ -346,6 +352,43 @@ def test_per_agent_loop_reference_is_the_same_update(
         for role, online, _ in stacked.roles():
             for (name, p), q in zip(online.named_parameters(), nets[role].parameters(), strict=True):
                 torch.testing.assert_close(q[0], p[k], atol=1e-5, rtol=1e-5, msg=f"agent {k} {role}/{name}")
+
+
+@pytest.mark.parametrize("variant", ["ra_maddpg", "r_maddpg"])
+@pytest.mark.parametrize("n_agents", [1, 3, 9])
+def test_own_action_values_are_q_at_each_one_hot_own_action(variant: str, n_agents: int) -> None:
+    """Column a of own_action_values is the critic with every owner's own action replaced by one-hot a (the
+    actor update's own_actions path), at N = 1 (no others), below and above the head's bmm crossover."""
+    config = LearnerConfig(variant=variant, hidden=16, food_relations=True, dtype="float32")
+    learner = AgentSetLearner(config, n_agents, n_agents,
+                              torch.Generator().manual_seed(0), torch.device("cpu"),
+                              init_generator=torch.Generator().manual_seed(1))  # fmt: skip
+    batch = synthetic_batch(n_agents, n_agents, 11)
+    with torch.no_grad():
+        q_all = learner.critic.own_action_values(batch.obs, batch.actions, learner.owner_agents)
+        assert q_all.shape == (n_agents, 11, 5)
+        for a in range(5):
+            one_hot = F.one_hot(torch.full((n_agents, 11), a), 5).float()
+            q = learner.critic(batch.obs, batch.actions, learner.owner_agents, own_actions=one_hot)
+            torch.testing.assert_close(q_all[..., a], q, atol=1e-5, rtol=1e-5)
+
+
+def test_expected_actor_gradient_moves_each_policy_towards_its_best_action() -> None:
+    """With actor_gradient=expected, one policy step raises pi(a|o) of the action with the highest Q(.., e_a, ..)
+    on average over the batch (the expected gradient is pi_a (Q_a - V) per logit), and draws no Gumbel noise."""
+    learner = _learner(actor_gradient="expected", logit_penalty=0.0, lr_actor=1e-2)
+    batch = _batch()
+    with torch.no_grad():
+        q_all = learner.critic.own_action_values(batch.obs, batch.actions, learner.owner_agents)  # [N, M, 5]
+        best = q_all.mean(1).argmax(-1)  # [N]
+        before = torch.softmax(learner.policy(batch.obs, learner.owner_agents), -1).mean(1)  # [N, 5]
+    state = learner.generator.get_state()
+    learner.actor_step(batch)
+    assert torch.equal(learner.generator.get_state(), state)
+    with torch.no_grad():
+        after = torch.softmax(learner.policy(batch.obs, learner.owner_agents), -1).mean(1)
+    rows = torch.arange(N_AGENTS)
+    assert bool((after[rows, best] > before[rows, best]).all())
 
 
 def test_lr_scale_is_constant_then_linear_then_final() -> None:

@@ -119,7 +119,12 @@ class PerAgentLoop:
             critic = nets["critic"]
             critic.requires_grad_(False)
             logits = nets["policy"](batch.obs, me)
-            q_pi = critic(batch.obs, batch.actions, me, own_actions=gumbel_softmax(logits, self.generator))
+            if cfg.actor_gradient == "expected":
+                with torch.no_grad():
+                    q_all = critic.own_action_values(batch.obs, batch.actions, me)
+                q_pi = (torch.softmax(logits, -1) * q_all).sum(-1)
+            else:
+                q_pi = critic(batch.obs, batch.actions, me, own_actions=gumbel_softmax(logits, self.generator))
             critic.requires_grad_(True)
             entropy = policy_entropy(logits).mean()
             loss = -q_pi.mean() + cfg.logit_penalty * logits.square().mean() - cfg.entropy_bonus * entropy

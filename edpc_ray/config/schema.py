@@ -48,6 +48,7 @@ STRICT = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=Fals
 Variant = Literal["maddpg", "r_maddpg", "a_maddpg", "ra_maddpg"]
 Dtype = Literal["auto", "float32", "bfloat16"]
 NatureReward = Literal["online", "target"]
+ActorGradient = Literal["gumbel", "expected"]
 ParentSelection = Literal["proportionate", "top_n"]
 SelectionForm = Literal["monotone", "paper"]
 Pairing = Literal["with_replacement", "distinct"]
@@ -121,6 +122,11 @@ class LearnerConfig(_Section):
     )
     actor_delay: Int = Field(
         1, gt=0, description="the policy steps once per this many updates (TD3's delayed policy update; 1: every)"
+    )
+    actor_gradient: ActorGradient = Field(
+        "gumbel",
+        description="gumbel: ascend Q at a Gumbel-softmax sample of the own action (MADDPG) | expected: ascend "
+        "sum_a pi(a|o) Q(.., e_a, ..), the exact expectation over the 5 one-hot own actions (no sampling noise)",
     )
     nature_lambda: float = Field(1.0, ge=0, description="lambda of the nature loss MSE(r^, r~) + lambda * mean(r^)")
     nature_reward: NatureReward = Field(
