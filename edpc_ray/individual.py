@@ -160,7 +160,7 @@ class Individual:
                 self.learner.set_lr_scale(lr_scale(self.updates, cfg.lr_decay_start, cfg.lr_decay_updates,
                                                    cfg.lr_final))  # fmt: skip
             actor = actor_due(self.updates, cfg.actor_warmup, cfg.actor_delay)
-            s = self.learner.update(self.replay.sample(cfg.batch_size), actor=actor)
+            s = self.learner.update(self.replay.sample(cfg.batch_size, cfg.n_step), actor=actor)
             losses.append((s.critic_loss, s.actor_loss, s.nature_loss))
             self._pending -= cfg.update_every
             self.updates += 1

@@ -273,7 +273,8 @@ class AgentSetLearner(nn.Module):
                 with torch.no_grad(), self._autocast():
                     r_hat = self.nature_target(batch.obs, batch.actions, self.owner_agents).float()
             reward = r_hat  # eq. 11: the nature actor's reward replaces the received one
-        q_mean, critic_loss = self.critic_step(batch, self.critic_target_value(batch, reward))
+        reward, discount = self.chain_return(batch, reward)
+        q_mean, critic_loss = self.critic_step(batch, self.critic_target_value(batch, reward, discount))
         actor_loss = self.actor_step(batch) if actor else float("nan")
         for _, online, target in self.roles():
             polyak_update(online, target, self.config.tau)
@@ -293,12 +294,32 @@ class AgentSetLearner(nn.Module):
         return r_hat.detach(), loss.item() / self.n_agents
 
     @torch.no_grad()
-    def critic_target_value(self, batch: Batch, reward: Tensor) -> Tensor:
-        """Eq. 11: y = r + gamma Q'_i(s', pi'(o')) [N, M], with r the nature's reward or the received one."""
+    def chain_return(self, batch: Batch, reward: Tensor) -> tuple[Tensor, Tensor | float]:
+        """With an n-step ``Chain``: (sum_k gamma^k r_{t+k} over the chain, from k = 0 with ``reward`` [N, M], and
+        gamma^steps [M], the bootstrap's discount); without one, (reward, gamma). The chain's rewards are what the
+        critic's reward is at step t: the nature actor's prediction (eq. 11; Nat' with ``nature_reward="target"``)
+        for the variants with one, the received reward otherwise."""
+        gamma, chain = self.config.gamma, batch.chain
+        if chain is None:
+            return reward, gamma
+        m, k = chain.mask.shape
+        if self.nature is not None:
+            nature = self.nature_target if self.config.nature_reward == "target" else self.nature
+            with self._autocast():
+                later = nature(chain.obs, chain.actions, self.owner_agents).float().view(self.n_agents, m, k)
+        else:
+            later = chain.reward.permute(2, 0, 1)  # [N, M, K]
+        weights = chain.mask * gamma ** torch.arange(1, k + 1, device=chain.mask.device, dtype=chain.mask.dtype)
+        return reward + (later * weights).sum(-1), gamma ** chain.steps.to(reward.dtype)
+
+    @torch.no_grad()
+    def critic_target_value(self, batch: Batch, reward: Tensor, discount: Tensor | float | None = None) -> Tensor:
+        """Eq. 11: y = r + gamma Q'_i(s', pi'(o')) [N, M], with r the nature's reward or the received one; an
+        n-step return passes its summed reward and gamma^steps [M] as ``discount``."""
         with self._autocast():
             next_actions = gumbel_softmax(self.policy_target(batch.next_obs, self.owner_agents), self.generator)
             next_q = self.critic_target(batch.next_obs, next_actions.transpose(0, 1), self.owner_agents)
-        return reward + self.config.gamma * next_q.float()
+        return reward + (self.config.gamma if discount is None else discount) * next_q.float()
 
     def critic_step(self, batch: Batch, y: Tensor) -> tuple[float, float]:
         """Eq. 10: minimise (y - Q_i(s, a))^2, summed over agents. Returns (mean Q, loss per agent)."""

@@ -51,7 +51,9 @@ def test_same_seed_same_numbers() -> None:
     assert _numbers(_individual(seed=6).train(8)) != _numbers(_individual().train(8))
 
 
-@pytest.mark.parametrize("learner", [{}, {"entropy_bonus": 0.05, "entropy_target": 1.5}])
+@pytest.mark.parametrize(
+    "learner", [{}, {"entropy_bonus": 0.05, "entropy_target": 1.5}, {"n_step": 3, "actor_gradient": "expected"}]
+)
 def test_checkpoint_restore_continues_identically(learner: dict[str, object]) -> None:
     """restore(checkpoint) on a fresh individual continues exactly as the original.
 
@@ -60,7 +62,7 @@ def test_checkpoint_restore_continues_identically(learner: dict[str, object]) ->
     """
     a = _individual(**learner)
     a.train(32)
-    if learner:
+    if "entropy_target" in learner:
         assert not torch.equal(a.learner.entropy_beta, a.learner.initial_beta())  # it adapted: the test can fail
     ckpt, replay = copy.deepcopy(a.checkpoint()), copy.deepcopy(a.replay)
     expected = [_numbers(a.train(16)) for _ in range(2)]

@@ -32,7 +32,7 @@ from edpc_ray.learner import (
     resolve_dtype,
 )
 from edpc_ray.nets import StackedLinear, owner_slice
-from edpc_ray.replay import Batch
+from edpc_ray.replay import Batch, Chain
 
 N_AGENTS, N_FOODS, SAMPLES = 3, 3, 32
 CriticStep = Callable[[Batch, torch.Tensor], tuple[float, float]]
@@ -389,6 +389,41 @@ def test_expected_actor_gradient_moves_each_policy_towards_its_best_action() -> 
         after = torch.softmax(learner.policy(batch.obs, learner.owner_agents), -1).mean(1)
     rows = torch.arange(N_AGENTS)
     assert bool((after[rows, best] > before[rows, best]).all())
+
+
+def _chain(batch: Batch, k: int, steps: list[int], seed: int = 3) -> Batch:
+    """``batch`` with a Chain of k later steps (random states), of which sample m uses the first steps[m] - 1."""
+    m = batch.actions.shape[0]
+    later = _batch(m * k, seed)
+    mask = (torch.arange(1, k + 1) < torch.tensor(steps).unsqueeze(1)).float()
+    chain = Chain(later.obs, later.actions, later.reward.view(m, k, N_AGENTS), mask, torch.tensor(steps))
+    return batch._replace(chain=chain)
+
+
+@pytest.mark.parametrize("variant", ["ra_maddpg", "a_maddpg"])
+def test_n_step_return_sums_the_chains_rewards_and_discounts_the_bootstrap(variant: str) -> None:
+    """y = r_t + sum_k gamma^k r_{t+k} (k < steps) + gamma^steps Q'(s'): the chain's rewards are the nature
+    actor's predictions with a nature actor (eq. 11), the received rewards without one; a chain of 1 step is
+    the 1-step target."""
+    learner = _learner(variant=variant, gamma=0.9)
+    steps = [1, 2, 3, 3] * (SAMPLES // 4)
+    batch = _chain(_batch(), 2, steps)
+    reward = torch.randn(N_AGENTS, SAMPLES)
+    total, discount = learner.chain_return(batch, reward)
+    chain = batch.chain
+    if learner.nature is not None:
+        with torch.no_grad():
+            later = learner.nature(chain.obs, chain.actions, learner.owner_agents).view(N_AGENTS, SAMPLES, 2)
+    else:
+        later = chain.reward.permute(2, 0, 1)
+    s = torch.tensor(steps)
+    want = reward + 0.9 * later[..., 0] * (s >= 2) + 0.81 * later[..., 1] * (s >= 3)
+    torch.testing.assert_close(total, want)
+    torch.testing.assert_close(discount, 0.9 ** s.float())
+    one = learner.chain_return(batch._replace(chain=None), reward)
+    assert torch.equal(one[0], reward) and one[1] == 0.9
+    masked = _chain(_batch(), 2, [1] * SAMPLES)
+    torch.testing.assert_close(learner.chain_return(masked, reward)[0], reward)
 
 
 def test_lr_scale_is_constant_then_linear_then_final() -> None:

@@ -123,6 +123,11 @@ class LearnerConfig(_Section):
     actor_delay: Int = Field(
         1, gt=0, description="the policy steps once per this many updates (TD3's delayed policy update; 1: every)"
     )
+    n_step: Int = Field(
+        1, gt=0,
+        description="critic targets from n-step returns: the rewards of the next n - 1 steps of the same game "
+        "(the nature actor's for r_maddpg/ra_maddpg), then gamma^n Q'; shorter at an episode's end (1: MADDPG)",
+    )  # fmt: skip
     actor_gradient: ActorGradient = Field(
         "gumbel",
         description="gumbel: ascend Q at a Gumbel-softmax sample of the own action (MADDPG) | expected: ascend "
