@@ -259,6 +259,37 @@ def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:
     assert 0.2 < nearest < claimed <= 1.05
 
 
+def test_bench_learn_summary_over_seeds(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--seeds`` trains each seed (two at a time in spawned processes), prints a table per seed and the
+    summary; the same seed gives the same cells in a worker as in-process."""
+    from edpc_ray.bench import learn as bench_learn
+
+    assert bench_learn.main(["--quick", "--seeds", "0", "1", "--jobs", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "seed 0:" in out and "seed 1:" in out and "over 2 seeds" in out
+    summary = out.split("per seed (best / final)\n")[-1].strip().splitlines()
+    assert len(summary) == 1 and summary[0].split()[:3] == ["2", "0", "2"]
+    assert bench_learn.main(["--quick", "--seed", "1"]) == 0
+    alone = capsys.readouterr().out.strip().splitlines()[-1]
+    assert alone in out.split("seed 1:")[1]
+
+
+def test_summary_is_mean_and_standard_error_over_seeds() -> None:
+    from edpc_ray.bench.learn import Cell, Check, format_summary, mean_and_error, meets_target
+
+    def cell(best: float, final: float, n: int = 3) -> Cell:
+        checks = (Check(10, 1.0, 0.0, best), *(Check(20 + k, 2.0, 0.0, final) for k in range(3)))
+        return Cell(n, 3.0, -10.0, 100.0, checks)
+
+    assert mean_and_error([0.5, 0.7]) == pytest.approx((0.6, 0.1))
+    assert math.isnan(mean_and_error([0.5])[1])
+    assert meets_target(cell(0.85, 0.84)) and not meets_target(cell(0.85, 0.70)) and not meets_target(cell(0.7, 0.7))
+    assert meets_target(cell(0.72, 0.72, n=6)) and meets_target(cell(0.9, 0.9, n=4)) is None
+    line = format_summary({0: [cell(0.85, 0.84)], 1: [cell(0.65, 0.60)]}).splitlines()[1]
+    assert line.split()[:9] == ["3", "3", "2", "0.75", "±", "0.10", "0.72", "±", "0.12"]
+    assert "1/2" in line and "s0 0.85 / 0.84, s1 0.65 / 0.60" in line
+
+
 def test_action_distribution_reports_entropy_and_dead_actions() -> None:
     learner, batch = _learner(), _batch()
     entropy, probs = learner.action_distribution(batch.obs)

@@ -11,12 +11,19 @@ alone asks for) and every agent to the food it is the closest agent to ("claimed
 that a policy with ``food_relations`` can express); see ``edpc_ray.policies``. Each check also prints the policy's
 mean action entropy on the validation games' first states and its dead actions there ((agent, action) pairs of
 mean probability below 1 %): an action the actor drove to ~0 early gets no gradient back (README, "Learning").
+
+The seed moves a run by more than most settings do, so ``--seeds 0 1 2 3`` trains every cell once per seed
+(``--jobs`` processes at a time, one thread each) and ends with a summary per cell: the mean and standard error
+over seeds of the best and the final fraction, and how many seeds met the target.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from typing import NamedTuple
 
 import torch
@@ -76,7 +83,7 @@ class Cell(NamedTuple):
 
 def learning_curve(
     n_agents: int, sigma: float, learner: LearnerConfig, updates: int, *, n_envs: int = 32,
-    chunk_episodes: int = 640, validation_episodes: int = 256, seed: int = 0, log: bool = True,
+    chunk_episodes: int = 640, validation_episodes: int = 256, seed: int = 0, log: bool = True, prefix: str = "",
 ) -> Cell:  # fmt: skip
     """Train one individual from scratch for ``updates`` updates, validating after every chunk."""
     ind = Individual(GameConfig(n_agents=n_agents, noise_rate=sigma), learner, IndividualConfig(n_envs=n_envs),
@@ -89,8 +96,8 @@ def learning_curve(
     nearest, claimed = score("nearest"), score("claimed")
     if log:
         near, claim = (fraction_of(x, random, scripted) for x in (nearest, claimed))
-        print(f"    N={n_agents} sigma={sigma:g}: random {random:.1f}, scripted {scripted:.1f}; heuristics (fraction "
-              f"of the way): nearest food {near:.2f}, claimed food {claim:.2f}", flush=True)  # fmt: skip
+        print(f"    {prefix}N={n_agents} sigma={sigma:g}: random {random:.1f}, scripted {scripted:.1f}; heuristics "
+              f"(fraction of the way): nearest food {near:.2f}, claimed food {claim:.2f}", flush=True)  # fmt: skip
     first_obs = FoodCollection(ind.game, validation_episodes, seed=VALIDATION_SEED, device=ind.device,
                                check=False).reset()  # fmt: skip
     checks: list[Check] = []
@@ -105,8 +112,8 @@ def learning_curve(
                       int((probs < DEAD_ACTION_P).sum()))  # fmt: skip
         checks.append(check)
         if log:
-            print(f"    N={n_agents} sigma={sigma:g}: {ind.updates:>6} updates {train_s:>7.1f} s  score {s:>6.1f}  "
-                  f"fraction {check.fraction:>5.2f}  entropy {check.entropy:.2f}  dead actions "
+            print(f"    {prefix}N={n_agents} sigma={sigma:g}: {ind.updates:>6} updates {train_s:>7.1f} s  "
+                  f"score {s:>6.1f}  fraction {check.fraction:>5.2f}  entropy {check.entropy:.2f}  dead actions "
                   f"{check.dead_actions}/{probs.numel()}{_beta(ind)}", flush=True)  # fmt: skip
     return Cell(n_agents, sigma, random, scripted, tuple(checks), nearest, claimed)
 
@@ -125,16 +132,48 @@ def format_table(cells: list[Cell]) -> str:
              f"{'s@80%':>6} {'best':>5} {'at upd':>6} {'final':>5} {'fin/best':>8} {'updates':>7} "
              f"{'target':>6} {'nearest':>7} {'claimed':>7}"]  # fmt: skip
     for c in cells:
-        best = c.best
-        target = TARGETS.get(c.n_agents)
-        met = "-" if target is None else ("met" if best.fraction >= target and c.final >= 0.95 * best.fraction
-                                          else "MISSED")  # fmt: skip
+        best, hit = c.best, meets_target(c)
+        met = "-" if hit is None else ("met" if hit else "MISSED")
         lines.append(
             f"{c.n_agents:>3} {c.sigma:>5g} {c.random:>6.1f} {c.scripted:>6.1f} {_reach(c.first(0.5))} "
             f"{_reach(c.first(0.8))} {best.fraction:>5.2f} {best.updates:>6} {c.final:>5.2f} "
             f"{c.final / best.fraction if best.fraction > 0 else float('nan'):>8.2f} {c.checks[-1].updates:>7} "
             f"{met:>6} {c.fraction(c.nearest):>7.2f} {c.fraction(c.claimed):>7.2f}"
         )
+    return "\n".join(lines)
+
+
+def meets_target(cell: Cell) -> bool | None:
+    """Issue 9's target for the cell's N (None where there is none): best >= TARGETS[N], final >= 95 % of it."""
+    target = TARGETS.get(cell.n_agents)
+    if target is None:
+        return None
+    best = cell.best.fraction
+    return best >= target and cell.final >= 0.95 * best
+
+
+def mean_and_error(values: list[float]) -> tuple[float, float]:
+    """Mean and standard error of the mean (nan error for a single value)."""
+    mean = sum(values) / len(values)
+    if len(values) < 2:
+        return mean, float("nan")
+    var = sum((v - mean) ** 2 for v in values) / (len(values) - 1)
+    return mean, math.sqrt(var / len(values))
+
+
+def format_summary(runs: dict[int, list[Cell]]) -> str:
+    """Per (N, sigma) over the seeds of ``runs`` (seed -> its cells): best and final fraction, mean +- s.e., each
+    seed's best / final, and the seeds that met the target."""
+    lines = [f"{'N':>3} {'sigma':>5} {'seeds':>5} {'best':>11} {'final':>11} {'met':>5}  per seed (best / final)"]
+    keys = sorted({(c.n_agents, c.sigma) for cells in runs.values() for c in cells})
+    for n, sigma in keys:
+        cells = {seed: c for seed, cs in sorted(runs.items()) for c in cs if (c.n_agents, c.sigma) == (n, sigma)}
+        best = mean_and_error([c.best.fraction for c in cells.values()])
+        final = mean_and_error([c.final for c in cells.values()])
+        met = [meets_target(c) for c in cells.values()]
+        per_seed = ", ".join(f"s{seed} {c.best.fraction:.2f} / {c.final:.2f}" for seed, c in cells.items())
+        lines.append(f"{n:>3} {sigma:>5g} {len(cells):>5} {best[0]:>5.2f} ± {best[1]:<4.2f} {final[0]:>5.2f} ± "
+                     f"{final[1]:<4.2f} {sum(bool(m) for m in met):>2}/{len(met):<2}  {per_seed}")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -170,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--validation", type=int, default=256, help="episodes per validation")
     parser.add_argument("--envs", type=int, default=32, help="parallel games")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, nargs="+", help="train every cell once per seed; ends with a summary")
+    parser.add_argument("--jobs", type=int, default=1, help="with --seeds: seeds trained at a time (processes)")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="learner overrides")
     parser.add_argument("--quick", action="store_true", help="smoke run: N = 2, tiny networks, seconds")
     args = parser.parse_args(argv)
@@ -178,26 +219,52 @@ def main(argv: list[str] | None = None) -> int:
         args.agents, args.sigmas, args.chunk, args.validation, args.envs = [2], [0.0], 32, 16, 8
         args.updates = args.updates or 20
         overrides = {"hidden": 8, "batch_size": 32, "warmup_transitions": 64, "update_every": 20, **overrides}
+    if args.jobs < 1:
+        parser.error("--jobs must be >= 1")
+    learner = LearnerConfig(**overrides)  # type: ignore[arg-type]
+    seeds = args.seeds or [args.seed]
+    print(machine_header("learn"), flush=True)
+    print(f"learner: {learner}", flush=True)
+    if "lr_decay_updates" not in overrides:
+        print("learning rates: constant for the first half of each cell's update budget, then linear down to "
+              f"{learner.lr_final:g}x at its end (the stage schedule; --set lr_decay_updates=0: constant)",
+              flush=True)  # fmt: skip
+    print(f"{args.envs} games, validation on {args.validation} fixed noise-free games every {args.chunk} "
+          f"episodes, seed{'s' if len(seeds) > 1 else ''} {' '.join(map(str, seeds))}", flush=True)  # fmt: skip
+    work = [(seed, args.agents, args.sigmas, args.updates, overrides, args.envs, args.chunk, args.validation,
+             len(seeds) > 1) for seed in seeds]  # fmt: skip
+    if args.jobs == 1 or len(seeds) == 1:
+        results = [run_seed(*w) for w in work]
+    else:  # spawn: no forked torch or thread state
+        with ProcessPoolExecutor(min(args.jobs, len(seeds)), multiprocessing.get_context("spawn")) as pool:
+            results = list(pool.map(run_seed, *zip(*work, strict=True)))
+    runs = dict(zip(seeds, results, strict=True))
+    for seed, cells in runs.items():
+        if len(seeds) > 1:
+            print(f"seed {seed}:")
+        print(format_table(cells))
+    if len(seeds) > 1:
+        print(f"over {len(seeds)} seeds (fractions of the way from random to scripted, mean ± standard error):")
+        print(format_summary(runs))
+    return 0
+
+
+def run_seed(
+    seed: int, agents: list[int], sigmas: list[float], updates: int, overrides: dict[str, object], envs: int,
+    chunk: int, validation: int, tag: bool = False,
+) -> list[Cell]:  # fmt: skip
+    """Every (N, sigma) cell of one seed, on one torch thread (a process of ``--jobs`` runs one of these)."""
     learner = LearnerConfig(**overrides)  # type: ignore[arg-type]
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the figures are per thread
     try:
-        print(machine_header("learn"), flush=True)
-        print(f"learner: {learner}", flush=True)
-        if "lr_decay_updates" not in overrides:
-            print("learning rates: constant for the first half of each cell's update budget, then linear down to "
-                  f"{learner.lr_final:g}x at its end (the stage schedule; --set lr_decay_updates=0: constant)",
-                  flush=True)  # fmt: skip
-        print(f"{args.envs} games, validation on {args.validation} fixed noise-free games every {args.chunk} "
-              f"episodes, seed {args.seed}", flush=True)  # fmt: skip
         cells = []
-        for n in args.agents:
-            for sigma in args.sigmas:
-                budget = args.updates or DEFAULT_UPDATES.get(n, 6000)
-                cell_learner = with_decay(learner, budget, overrides)
-                cells.append(learning_curve(n, sigma, cell_learner, budget, n_envs=args.envs, chunk_episodes=args.chunk,
-                                            validation_episodes=args.validation, seed=args.seed))  # fmt: skip
+        for n in agents:
+            for sigma in sigmas:
+                budget = updates or DEFAULT_UPDATES.get(n, 6000)
+                cells.append(learning_curve(n, sigma, with_decay(learner, budget, overrides), budget, n_envs=envs,
+                                            chunk_episodes=chunk, validation_episodes=validation, seed=seed,
+                                            prefix=f"seed {seed} " if tag else ""))  # fmt: skip
+        return cells
     finally:
         torch.set_num_threads(threads)
-    print(format_table(cells))
-    return 0
