@@ -126,8 +126,9 @@ class PerAgentLoop:
             else:
                 q_pi = critic(batch.obs, batch.actions, me, own_actions=gumbel_softmax(logits, self.generator))
             critic.requires_grad_(True)
-            entropy = policy_entropy(logits).mean()
-            loss = -q_pi.mean() + cfg.logit_penalty * logits.square().mean() - cfg.entropy_bonus * entropy
+            loss = -q_pi.mean() + cfg.logit_penalty * logits.square().mean()
+            if cfg.entropy_bonus:
+                loss = loss - cfg.entropy_bonus * policy_entropy(logits).mean()
             self._step(i, "policy", loss)
             for role in ("policy", "critic", "nature"):
                 if nets[role] is not None:
