@@ -87,7 +87,7 @@ class LearnerConfig(_Section):
     either, ``logit_penalty=0.01`` delays the policy's early saturation (README, "Dead actions"); neither is the
     default: no setting beat the defaults on every seed, and they take off about twice as late. ``entropy_bonus``,
     ``entropy_target``, ``actor_warmup`` and ``actor_delay`` are measured options (README, "An entropy bonus"):
-    none of them lifted the mean over seeds; nor did ``actor_gradient="expected"`` or ``n_step`` (README, "An
+    none of them lifted the mean over seeds, and nor did ``actor_gradient="expected"`` or ``n_step`` (README, "An
     exact actor gradient and n-step returns")."""
 
     SECTION: ClassVar[str] = "learner"
