@@ -265,6 +265,7 @@ class AgentSetLearner(nn.Module):
         """One step of nature, critic and (when ``actor``) the policy, for all agents (eqs. 8-11), then the target
         networks. Without the policy's step its loss is nan."""
         nature_loss = nature_mean = float("nan")
+        later, discount = self.chain_terms(batch)  # before the nature's step, as its r^ for step t is
         reward = batch.reward.transpose(0, 1)  # [N, M], the received (noisy) reward
         if self.nature is not None:
             r_hat, nature_loss = self.nature_step(batch)
@@ -273,8 +274,8 @@ class AgentSetLearner(nn.Module):
                 with torch.no_grad(), self._autocast():
                     r_hat = self.nature_target(batch.obs, batch.actions, self.owner_agents).float()
             reward = r_hat  # eq. 11: the nature actor's reward replaces the received one
-        reward, discount = self.chain_return(batch, reward)
-        q_mean, critic_loss = self.critic_step(batch, self.critic_target_value(batch, reward, discount))
+        y = self.critic_target_value(batch, reward + later, discount)
+        q_mean, critic_loss = self.critic_step(batch, y)
         actor_loss = self.actor_step(batch) if actor else float("nan")
         for _, online, target in self.roles():
             polyak_update(online, target, self.config.tau)
@@ -294,14 +295,14 @@ class AgentSetLearner(nn.Module):
         return r_hat.detach(), loss.item() / self.n_agents
 
     @torch.no_grad()
-    def chain_return(self, batch: Batch, reward: Tensor) -> tuple[Tensor, Tensor | float]:
-        """With an n-step ``Chain``: (sum_k gamma^k r_{t+k} over the chain, from k = 0 with ``reward`` [N, M], and
-        gamma^steps [M], the bootstrap's discount); without one, (reward, gamma). The chain's rewards are what the
+    def chain_terms(self, batch: Batch) -> tuple[Tensor | float, Tensor | float]:
+        """An n-step ``Chain``'s part of the critic target: (sum_{k >= 1} gamma^k r_{t+k} over the chain [N, M],
+        gamma^steps [M], the bootstrap's discount); without a chain, (0, gamma). The chain's rewards are what the
         critic's reward is at step t: the nature actor's prediction (eq. 11; Nat' with ``nature_reward="target"``)
         for the variants with one, the received reward otherwise."""
         gamma, chain = self.config.gamma, batch.chain
         if chain is None:
-            return reward, gamma
+            return 0.0, gamma
         m, k = chain.mask.shape
         if self.nature is not None:
             nature = self.nature_target if self.config.nature_reward == "target" else self.nature
@@ -310,7 +311,7 @@ class AgentSetLearner(nn.Module):
         else:
             later = chain.reward.permute(2, 0, 1)  # [N, M, K]
         weights = chain.mask * gamma ** torch.arange(1, k + 1, device=chain.mask.device, dtype=chain.mask.dtype)
-        return reward + (later * weights).sum(-1), gamma ** chain.steps.to(reward.dtype)
+        return (later * weights).sum(-1), gamma ** chain.steps.to(weights.dtype)
 
     @torch.no_grad()
     def critic_target_value(self, batch: Batch, reward: Tensor, discount: Tensor | float | None = None) -> Tensor:

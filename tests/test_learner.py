@@ -440,7 +440,8 @@ def test_n_step_return_sums_the_chains_rewards_and_discounts_the_bootstrap(varia
     steps = [1, 2, 3, 3] * (SAMPLES // 4)
     batch = _chain(_batch(), 2, steps)
     reward = torch.randn(N_AGENTS, SAMPLES)
-    total, discount = learner.chain_return(batch, reward)
+    later_sum, discount = learner.chain_terms(batch)
+    total = reward + later_sum
     chain = batch.chain
     if learner.nature is not None:
         with torch.no_grad():
@@ -451,10 +452,9 @@ def test_n_step_return_sums_the_chains_rewards_and_discounts_the_bootstrap(varia
     want = reward + 0.9 * later[..., 0] * (s >= 2) + 0.81 * later[..., 1] * (s >= 3)
     torch.testing.assert_close(total, want)
     torch.testing.assert_close(discount, 0.9 ** s.float())
-    one = learner.chain_return(batch._replace(chain=None), reward)
-    assert torch.equal(one[0], reward) and one[1] == 0.9
-    masked = _chain(_batch(), 2, [1] * SAMPLES)
-    torch.testing.assert_close(learner.chain_return(masked, reward)[0], reward)
+    assert learner.chain_terms(batch._replace(chain=None)) == (0.0, 0.9)
+    masked = learner.chain_terms(_chain(_batch(), 2, [1] * SAMPLES))
+    assert torch.equal(masked[0], torch.zeros(N_AGENTS, SAMPLES)) and bool((masked[1] == 0.9).all())
 
 
 def test_lr_scale_is_constant_then_linear_then_final() -> None:
