@@ -265,7 +265,22 @@ class AttentionPolicy(nn.Module):
         return self.head(self.encoder(own.self_, foods, others))
 
 
-class AttentionCritic(nn.Module):
+class Critic(nn.Module):
+    """What both critics share: Q_i at every one-hot own action, through ``forward``'s own_actions."""
+
+    def own_action_values(self, obs: EntityObs, actions: Tensor, owner_agents: Tensor) -> Tensor:
+        """Q_i with owner o's own action replaced by each of the 5 one-hot actions: [O, M, 5] (the input of
+        ``actor_gradient="expected"``): ``forward`` with own_actions [O, M, 5, 5], the 5 candidates per sample."""
+        eye = torch.eye(N_ACTIONS, device=actions.device, dtype=actions.dtype)
+        return self(obs, actions, owner_agents, own_actions=eye.expand(len(owner_agents), actions.shape[0], -1, -1))
+
+
+def _per_candidate(x: Tensor, k: int) -> Tensor:
+    """[O, M, ...] -> [O, M, k, ...], the same for each of k candidate own actions (a view)."""
+    return x.unsqueeze(2).expand(x.shape[0], x.shape[1], k, *x.shape[2:])
+
+
+class AttentionCritic(Critic):
     """Q_i or Nat_i over all agents' (o_j, a_j), eqs. 12-15.
 
     h_ij = f_i([o_j, a_j]); beta_ij = h_ii^T W_h^T W_l h_ij; alpha = softmax over j != i;
@@ -296,6 +311,7 @@ class AttentionCritic(nn.Module):
         the MADDPG actor update, where only agent i's action comes from its current policy. Then only the own
         token h_ii depends on own_actions (eq. 13 sums over j != i), so it is encoded separately, and the
         others' tokens are encoded without an autograd graph unless a critic parameter requires a gradient.
+        own_actions [O, M, K, 5] are K candidates per sample -> [O, M, K]: the others' tokens are encoded once.
         """
         foods, others = entity_features(obs, self.food_relations)
         self_in = torch.cat([obs.self_, actions], -1)  # [M, N, 9]
@@ -309,24 +325,11 @@ class AttentionCritic(nn.Module):
         else:
             own = _per_owner(obs, owner_agents)
             own_foods, own_others = entity_features(own, self.food_relations)
-            h_own = enc(torch.cat([own.self_, own_actions], -1), own_foods, own_others)
-        return self.head(h, h_own, owner_agents)
-
-    def own_action_values(self, obs: EntityObs, actions: Tensor, owner_agents: Tensor) -> Tensor:
-        """Q_i with owner o's own action replaced by each of the 5 one-hot actions: [O, M, 5] (the input of
-        ``actor_gradient="expected"``). The others' tokens are encoded once; the 5 own tokens of every sample
-        are encoded together, and eq. 13-15 score all 5 against the others' tokens in one bmm."""
-        foods, others = entity_features(obs, self.food_relations)
-        enc = self.encoder
-        h = enc.encode(enc.self_embed.shared(torch.cat([obs.self_, actions], -1)), foods, others)  # [O, M, N, H]
-        own = _per_owner(obs, owner_agents)
-        own_foods, own_others = entity_features(own, self.food_relations)
-        owners, m = own.self_.shape[:2]
-        eye = torch.eye(N_ACTIONS, device=actions.device, dtype=actions.dtype)
-        self_in = torch.cat([own.self_.unsqueeze(2).expand(-1, -1, N_ACTIONS, -1),
-                             eye.expand(owners, m, -1, -1)], -1)  # [O, M, 5, 4 + 5]  # fmt: skip
-        h_own = enc(self_in, own_foods.unsqueeze(2).expand(-1, -1, N_ACTIONS, -1, -1),
-                    own_others.unsqueeze(2).expand(-1, -1, N_ACTIONS, -1, -1))  # [O, M, 5, H]  # fmt: skip
+            own_self = own.self_
+            if own_actions.dim() == 4:  # K candidates: K own tokens per sample, [O, M, K, H]
+                k = own_actions.shape[2]
+                own_self, own_foods, own_others = (_per_candidate(x, k) for x in (own_self, own_foods, own_others))
+            h_own = enc(torch.cat([own_self, own_actions], -1), own_foods, own_others)
         return self.head(h, h_own, owner_agents)
 
     def head(self, h: Tensor, h_own: Tensor, owner_agents: Tensor) -> Tensor:
@@ -345,8 +348,7 @@ class AttentionCritic(nn.Module):
                 v = torch.bmm(alpha.view(owners * m, n, k).transpose(1, 2), flat).view(owners, m, k, hidden)
             else:
                 v = torch.zeros_like(h_own)
-            out = F.relu(self.f2a(torch.cat([F.relu(self.f1(h_own)), v.to(h_own.dtype)], -1)))
-            return self.f2b(out).squeeze(-1)
+            return self._output(h_own, v)
         if n > 1:
             # eq. 15: beta_ij = (W_l h_ij + b_l) . u_i with u_i = W_h h_ii + b_h, i.e. h_ij . (W_l^T u_i) plus
             # b_l . u_i, which is the same for every j and cancels in the softmax of eq. 14
@@ -363,7 +365,11 @@ class AttentionCritic(nn.Module):
                 v = torch.bmm(alpha.view(owners * m, 1, n), flat).view(owners, m, hidden)
         else:
             v = torch.zeros_like(h_own)
-        out = F.relu(self.f2a(torch.cat([F.relu(self.f1(h_own)), v], -1)))  # eq. 12
+        return self._output(h_own, v)
+
+    def _output(self, h_own: Tensor, v: Tensor) -> Tensor:
+        """Eq. 12: F2([F1(h_ii), v_i]) -> the last dimension squeezed away."""
+        out = F.relu(self.f2a(torch.cat([F.relu(self.f1(h_own)), v], -1)))
         return self.f2b(out).squeeze(-1)
 
 
@@ -382,7 +388,7 @@ class MLPPolicy(nn.Module):
         return self.l3(F.relu(self.l2(F.relu(self.l1(x)))))
 
 
-class MLPCritic(nn.Module):
+class MLPCritic(Critic):
     """MADDPG's centralised critic over the concatenation of all observations and actions (fixed N)."""
 
     def __init__(
@@ -397,7 +403,8 @@ class MLPCritic(nn.Module):
     def forward(
         self, obs: EntityObs, actions: Tensor, owner_agents: Tensor, own_actions: Tensor | None = None
     ) -> Tensor:
-        """obs [M, N, ...], actions [M, N, 5] -> [O, M]; own_actions [O, M, 5] as in ``AttentionCritic``."""
+        """obs [M, N, ...], actions [M, N, 5] -> [O, M]; own_actions [O, M, 5] or [O, M, K, 5] as in
+        ``AttentionCritic``."""
         m, n = actions.shape[:2]
         x = torch.cat([flatten_obs(obs).reshape(m, -1), actions.reshape(m, -1)], -1)
         pre = self.l1.shared(x)  # [O, M, H]
@@ -405,19 +412,10 @@ class MLPCritic(nn.Module):
             w = self.l1.weight[:, n * self.obs_dim :].unflatten(1, (n, N_ACTIONS))  # [O, N, 5, H]
             w_own = w[torch.arange(len(owner_agents), device=w.device), owner_agents]  # [O, 5, H]
             taken = actions.index_select(1, owner_agents).transpose(0, 1)
-            pre = pre + torch.bmm(own_actions - taken, w_own)
-        return self.l3(F.relu(self.l2(F.relu(pre)))).squeeze(-1)
-
-    def own_action_values(self, obs: EntityObs, actions: Tensor, owner_agents: Tensor) -> Tensor:
-        """Q_i with owner o's own action replaced by each of the 5 one-hot actions: [O, M, 5]. The first layer
-        is linear in that action's block, so the 5 pre-activations are one pre-activation plus rows of W."""
-        m, n = actions.shape[:2]
-        x = torch.cat([flatten_obs(obs).reshape(m, -1), actions.reshape(m, -1)], -1)
-        w = self.l1.weight[:, n * self.obs_dim :].unflatten(1, (n, N_ACTIONS))  # [O, N, 5, H]
-        w_own = w[torch.arange(len(owner_agents), device=w.device), owner_agents]  # [O, 5, H]
-        taken = actions.index_select(1, owner_agents).transpose(0, 1)  # [O, M, 5]
-        base = self.l1.shared(x) - torch.bmm(taken, w_own)  # [O, M, H]: the own action's block removed
-        pre = base.unsqueeze(2) + w_own.unsqueeze(1).to(base.dtype)  # [O, M, 5, H]: + one-hot action a's row
+            if own_actions.dim() == 4:  # K candidates per sample -> pre [O, M, K, H]
+                pre = pre.unsqueeze(2) + torch.matmul(own_actions - taken.unsqueeze(2), w_own.unsqueeze(1))
+            else:
+                pre = pre + torch.bmm(own_actions - taken, w_own)
         return self.l3(F.relu(self.l2(F.relu(pre)))).squeeze(-1)
 
 
