@@ -195,7 +195,10 @@ def test_load_agents_refuses_an_agent_that_is_not_a_dict() -> None:
 
 
 # Recorded from the episode loops as they were before the shared rollout (edpc_ray/rollout.py): the same seed
-# must give these numbers (rel 1e-5 leaves room for another CPU's float kernels, not for another draw order).
+# must give these numbers. The tolerances leave room for another CPU's float kernels, not for another draw order
+# (which moves these rewards by whole units): numbers from before any update to 1e-6, from after the 12 updates
+# (which carry a kernel's last-bit differences on; 7e-5 between an AVX-512 Xeon and an AVX2 EPYC, 1e-3 in a small
+# critic loss) to 1e-3, the losses to 1e-2.
 # The learned numbers were re-recorded when the encoder's 3H -> H layer became three accumulated H -> H products
 # (nets.ObsEncoder.encode): the same draws, summed in another order; 12 updates carry that 1e-7 to ~1e-3.
 PINNED_CURVE = (
@@ -217,10 +220,10 @@ def test_same_seed_gives_the_pinned_numbers() -> None:
     report = ind.train(32)
     assert report.updates == 12
     assert [c[0] for c in report.curve] == [c[0] for c in PINNED_CURVE]
-    assert [x for c in report.curve for x in c[1:]] == pytest.approx([x for c in PINNED_CURVE for x in c[1:]], rel=1e-5)
-    assert (report.critic_loss, report.actor_loss, report.nature_loss) == pytest.approx(PINNED_LOSSES, rel=1e-4)
-    assert tuple(ind.validate(16)) == pytest.approx(PINNED_VALIDATE, rel=1e-5)
-    assert tuple(ind.validate(300, "true")) == pytest.approx(PINNED_VALIDATE_TRUE_300, rel=1e-5)
+    assert [x for c in report.curve for x in c[1:]] == pytest.approx([x for c in PINNED_CURVE for x in c[1:]], rel=1e-3)
+    assert (report.critic_loss, report.actor_loss, report.nature_loss) == pytest.approx(PINNED_LOSSES, rel=1e-2)
+    assert tuple(ind.validate(16)) == pytest.approx(PINNED_VALIDATE, rel=1e-3)
+    assert tuple(ind.validate(300, "true")) == pytest.approx(PINNED_VALIDATE_TRUE_300, rel=1e-3)
     scripted = ind.episode_rewards(5, "true", "scripted", seed=3)
     random = ind.episode_rewards(5, "true", "random", seed=3)
     assert scripted.shape == random.shape == (5, 3)
