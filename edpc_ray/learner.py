@@ -316,10 +316,22 @@ class AgentSetLearner(nn.Module):
     @torch.no_grad()
     def critic_target_value(self, batch: Batch, reward: Tensor, discount: Tensor | float | None = None) -> Tensor:
         """Eq. 11: y = r + gamma Q'_i(s', pi'(o')) [N, M], with r the nature's reward or the received one; an
-        n-step return passes its summed reward and gamma^steps [M] as ``discount``."""
+        n-step return passes its summed reward and gamma^steps [M] as ``discount``. With ``bootstrap`` greedy or
+        double, agent i's own a'_i is the one-hot action of the highest Q'_i (picked by Q_i for double) against
+        the others' pi'(o'_j): Q then values a deviation followed through, not one step of it undone by pi_i."""
+        bootstrap = self.config.bootstrap
         with self._autocast():
             next_actions = gumbel_softmax(self.policy_target(batch.next_obs, self.owner_agents), self.generator)
-            next_q = self.critic_target(batch.next_obs, next_actions.transpose(0, 1), self.owner_agents)
+            others = next_actions.transpose(0, 1)  # [M, N, 5]: every agent's pi'; the own one replaced below
+            if bootstrap == "policy":
+                next_q = self.critic_target(batch.next_obs, others, self.owner_agents)
+            else:  # the own next action: the best one-hot action, a best response to the others' pi'
+                values = self.critic_target.own_action_values(batch.next_obs, others, self.owner_agents).float()
+                if bootstrap == "greedy":
+                    next_q = values.amax(-1)
+                else:  # double: chosen by the online critic, valued by the target one
+                    best = self.critic.own_action_values(batch.next_obs, others, self.owner_agents).argmax(-1)
+                    next_q = values.gather(-1, best.unsqueeze(-1)).squeeze(-1)
         return reward + (self.config.gamma if discount is None else discount) * next_q.float()
 
     def critic_step(self, batch: Batch, y: Tensor) -> tuple[float, float]:

@@ -31,7 +31,7 @@ from edpc_ray.learner import (
     polyak_update,
     resolve_dtype,
 )
-from edpc_ray.nets import StackedLinear, owner_slice
+from edpc_ray.nets import StackedLinear, gumbel_softmax, owner_slice
 from edpc_ray.replay import Batch, Chain
 
 N_AGENTS, N_FOODS, SAMPLES = 3, 3, 32
@@ -243,6 +243,19 @@ def test_benches_run_quick(capsys: pytest.CaptureFixture[str]) -> None:
     assert "stacked upd/s" in out and "env-steps/s" in out
 
 
+def test_bench_learner_judges_the_peak_share_by_the_cpus_kind() -> None:
+    """Issue 9's target: 40 % of the fp32 peak on a CPU with AVX-512, 60 % on one without; the summary says
+    which applied."""
+    from edpc_ray.bench.learner import Row, target_peak_fraction, target_summary
+
+    avx512, avx2 = frozenset({"avx2", "avx512f"}), frozenset({"avx2", "fma"})
+    assert (target_peak_fraction(avx512), target_peak_fraction(avx2)) == (0.40, 0.60)
+    row = Row(12, 1024, "float32", 1.0, 0.5, 50.0, 50.0, 0.5)  # 50 GFLOP/s = 50 % of a 100 GFLOP/s peak
+    assert target_summary([row], 100.0, avx512).endswith("target on a CPU with AVX-512 40%: met)")
+    assert target_summary([row], 100.0, avx2).endswith("target on a CPU without AVX-512 60%: MISSED)")
+    assert target_summary([row._replace(n_agents=6)], 100.0, avx2) is None
+
+
 def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:
     """``bench learn --quick`` trains from scratch, validates against random, scripted and the two heuristics,
     prints the table."""
@@ -357,12 +370,14 @@ def test_bfloat16_update_is_finite_and_close_to_float32() -> None:
 
 
 @pytest.mark.parametrize(
-    ("variant", "entropy_bonus", "actor_gradient"),
-    [("ra_maddpg", 0.0, "gumbel"), ("maddpg", 0.0, "gumbel"), ("ra_maddpg", 0.5, "gumbel"),
-     ("ra_maddpg", 0.0, "expected"), ("r_maddpg", 0.0, "expected")],
+    ("variant", "entropy_bonus", "actor_gradient", "bootstrap"),
+    [("ra_maddpg", 0.0, "gumbel", "policy"), ("maddpg", 0.0, "gumbel", "policy"),
+     ("ra_maddpg", 0.5, "gumbel", "policy"), ("ra_maddpg", 0.0, "expected", "policy"),
+     ("r_maddpg", 0.0, "expected", "policy"), ("ra_maddpg", 0.0, "gumbel", "greedy"),
+     ("r_maddpg", 0.0, "gumbel", "double")],
 )  # fmt: skip
 def test_per_agent_loop_reference_is_the_same_update(
-    variant: str, entropy_bonus: float, actor_gradient: str, monkeypatch: pytest.MonkeyPatch
+    variant: str, entropy_bonus: float, actor_gradient: str, bootstrap: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The benchmark's reference (1-owner networks updated one agent after another, as public MADDPG code does)
     computes the same update as the stacked learner: with deterministic actions (softmax instead of a Gumbel
@@ -374,15 +389,18 @@ def test_per_agent_loop_reference_is_the_same_update(
 
     monkeypatch.setattr("edpc_ray.learner.gumbel_softmax", softmax)
     monkeypatch.setattr(bench_learner, "gumbel_softmax", softmax)
-    stacked = _learner(variant=variant, tau=0.0, entropy_bonus=entropy_bonus, actor_gradient=actor_gradient)
+    stacked = _learner(variant=variant, tau=0.0, entropy_bonus=entropy_bonus, actor_gradient=actor_gradient,
+                       bootstrap=bootstrap)  # fmt: skip
     loop = bench_learner.PerAgentLoop(stacked)
     batch = _batch()
     stacked.update(batch)
     loop.update(batch)
+    # Adam's first step is lr g / (|g| + eps): on a gradient entry near 0 it turns float noise between the two
+    # orders of summation into up to ~3e-5 of weight (seen on an AVX2 EPYC); a wrong update moves weights by ~lr
     for k, nets in enumerate(loop.agents):
         for role, online, _ in stacked.roles():
             for (name, p), q in zip(online.named_parameters(), nets[role].parameters(), strict=True):
-                torch.testing.assert_close(q[0], p[k], atol=1e-5, rtol=1e-5, msg=f"agent {k} {role}/{name}")
+                torch.testing.assert_close(q[0], p[k], atol=2e-4, rtol=1e-5, msg=f"agent {k} {role}/{name}")
 
 
 @pytest.mark.parametrize("variant", ["ra_maddpg", "r_maddpg"])
@@ -420,6 +438,47 @@ def test_expected_actor_gradient_moves_each_policy_towards_its_best_action() -> 
         after = torch.softmax(learner.policy(batch.obs, learner.owner_agents), -1).mean(1)
     rows = torch.arange(N_AGENTS)
     assert bool((after[rows, best] > before[rows, best]).all())
+
+
+@pytest.mark.parametrize("variant", ["ra_maddpg", "r_maddpg"])
+@pytest.mark.parametrize("bootstrap", ["policy", "greedy", "double"])
+def test_bootstrap_values_the_own_next_action_by_the_policy_or_the_best_one_hot_action(
+    variant: str, bootstrap: str
+) -> None:
+    """y = r + gamma Q'_i(s', a'): the others' a'_j = a Gumbel sample of pi'_j (the same draw for every
+    bootstrap), the own a'_i = that sample (policy), the one-hot action of the highest Q'_i (greedy), or the one
+    of the highest online Q_i, valued by Q'_i (double, never above greedy)."""
+    learner = _learner(variant=variant, bootstrap=bootstrap, gamma=0.9)
+    with torch.no_grad():  # the target critic apart from the online one, so that greedy and double differ
+        for p in learner.critic_target.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
+    batch, reward = _batch(), torch.randn(N_AGENTS, SAMPLES)
+    state = learner.generator.get_state()
+    y = learner.critic_target_value(batch, reward)
+    learner.generator.set_state(state)
+    with torch.no_grad():
+        sample = gumbel_softmax(learner.policy_target(batch.next_obs, learner.owner_agents), learner.generator)
+        others = sample.transpose(0, 1)
+        on_policy = learner.critic_target(batch.next_obs, others, learner.owner_agents)
+        per_action = torch.stack([
+            learner.critic_target(batch.next_obs, others, learner.owner_agents,
+                                  own_actions=F.one_hot(torch.full((N_AGENTS, SAMPLES), a), 5).float())
+            for a in range(5)
+        ], -1)  # fmt: skip
+        online = torch.stack([
+            learner.critic(batch.next_obs, others, learner.owner_agents,
+                           own_actions=F.one_hot(torch.full((N_AGENTS, SAMPLES), a), 5).float())
+            for a in range(5)
+        ], -1)  # fmt: skip
+    want = {
+        "policy": on_policy,
+        "greedy": per_action.amax(-1),
+        "double": per_action.gather(-1, online.argmax(-1, keepdim=True)).squeeze(-1),
+    }[bootstrap]
+    torch.testing.assert_close(y, reward + 0.9 * want, atol=1e-5, rtol=1e-5)
+    if bootstrap == "double":  # the two critics disagree somewhere, and then double is below greedy
+        assert bool((online.argmax(-1) != per_action.argmax(-1)).any())
+        assert bool((want <= per_action.amax(-1)).all())
 
 
 def _chain(batch: Batch, k: int, steps: list[int], seed: int = 3) -> Batch:

@@ -27,6 +27,7 @@ from edpc_ray.envs.food_collection import observe
 from edpc_ray.learner import (
     AgentSetLearner,
     clip_grad_norm_per_agent,
+    cpu_flags,
     make_adam,
     native_bf16,
     policy_entropy,
@@ -36,7 +37,15 @@ from edpc_ray.nets import gumbel_softmax, owner_slice
 from edpc_ray.replay import Batch
 
 DEFAULT_AGENTS = (3, 6, 12, 24)
-TARGET_AGENTS, TARGET_RATIO, TARGET_PEAK_FRACTION = 12, 3.0, 0.40  # the learner issue: 40 % on AVX-512
+TARGET_AGENTS, TARGET_RATIO = 12, 3.0
+# the learner issue's share of the fp32 matmul peak: 40 % on a CPU with AVX-512 (wide units expose the time spent
+# outside matmuls), 60 % on one without
+TARGET_PEAK_AVX512, TARGET_PEAK_OTHER = 0.40, 0.60
+
+
+def target_peak_fraction(flags: frozenset[str] | None = None) -> float:
+    """The peak-share target for this CPU (``flags`` from /proc/cpuinfo; read here when None)."""
+    return TARGET_PEAK_AVX512 if "avx512f" in (cpu_flags() if flags is None else flags) else TARGET_PEAK_OTHER
 
 
 class Row(NamedTuple):
@@ -113,7 +122,14 @@ class PerAgentLoop:
                     with torch.no_grad():
                         reward = nets["nature_target"](batch.obs, batch.actions, me)
             with torch.no_grad():
-                y = reward + cfg.gamma * nets["critic_target"](batch.next_obs, next_actions, me)
+                if cfg.bootstrap == "policy":
+                    next_q = nets["critic_target"](batch.next_obs, next_actions, me)
+                else:
+                    values = nets["critic_target"].own_action_values(batch.next_obs, next_actions, me)
+                    pick = values if cfg.bootstrap == "greedy" else nets["critic"].own_action_values(
+                        batch.next_obs, next_actions, me)  # fmt: skip
+                    next_q = values.gather(-1, pick.argmax(-1, keepdim=True)).squeeze(-1)
+                y = reward + cfg.gamma * next_q
             q = nets["critic"](batch.obs, batch.actions, me)
             self._step(i, "critic", (q - y).square().mean())
             critic = nets["critic"]
@@ -237,16 +253,20 @@ def bf16_summary(rows: list[Row]) -> str | None:
     return f"bf16 / fp32 stacked updates/s (bf16 is {native} on this CPU): " + ", ".join(ratios)
 
 
-def target_summary(rows: list[Row], peak_fp32: float) -> str | None:
+def target_summary(rows: list[Row], peak_fp32: float, flags: frozenset[str] | None = None) -> str | None:
+    """The N = 12 fp32 row against the targets: the loop ratio, and the peak share for this CPU's kind
+    (``target_peak_fraction``: with or without AVX-512)."""
     hits = [r for r in rows if r.n_agents == TARGET_AGENTS and r.dtype == "float32"]
     if not hits:
         return None
     r = hits[0]
-    ratio_ok, peak_ok = r.ratio >= TARGET_RATIO, r.gflops >= TARGET_PEAK_FRACTION * peak_fp32
+    target = target_peak_fraction(flags)
+    ratio_ok, peak_ok = r.ratio >= TARGET_RATIO, r.gflops >= target * peak_fp32
+    kind = "with" if target == TARGET_PEAK_AVX512 else "without"
     return (
         f"targets at N={TARGET_AGENTS}, batch {r.batch_size}: {r.ratio:.2f}x the per-agent loop (target "
         f"{TARGET_RATIO:.0f}x: {'met' if ratio_ok else 'MISSED'}), {100 * r.gflops / peak_fp32:.0f}% of the fp32 "
-        f"matmul peak (target {100 * TARGET_PEAK_FRACTION:.0f}%: {'met' if peak_ok else 'MISSED'})"
+        f"matmul peak (target on a CPU {kind} AVX-512 {100 * target:.0f}%: {'met' if peak_ok else 'MISSED'})"
     )
 
 
@@ -258,13 +278,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variant", default="ra_maddpg", help="maddpg | r_maddpg | a_maddpg | ra_maddpg")
     parser.add_argument("--seconds", type=float, default=2.0, help="minimum timed seconds per repeat")
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats (interleaved); the best is reported")
-    parser.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16"],
-                        help="autocast dtypes of the stacked update (the per-agent loop runs in fp32)")  # fmt: skip
+    parser.add_argument("--dtypes", nargs="+", choices=["float32", "bfloat16"],
+                        help="autocast dtypes of the stacked update (the per-agent loop runs in fp32; default: "
+                        "both where bf16 is native, float32 alone where it is emulated, ~100x slower)")  # fmt: skip
     parser.add_argument("--no-loop", action="store_true", help="skip the per-agent-loop reference")
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny sizes, seconds")
     args = parser.parse_args(argv)
     if args.quick:
         args.agents, args.batch, args.hidden, args.seconds, args.repeats = [2, 3], 32, 16, 0.05, 1
+    native = native_bf16(torch.device("cpu"))
+    if args.dtypes is None:
+        args.dtypes = ["float32", "bfloat16"] if native else ["float32"]
+        if not native:
+            print("bf16 is emulated on this CPU (no avx512_bf16 / amx_bf16): timing fp32 only "
+                  "(--dtypes float32 bfloat16 times it anyway)", flush=True)  # fmt: skip
     if min(args.agents) < 1 or args.batch < 1:
         parser.error("--agents and --batch values must be >= 1")
     configs = [LearnerConfig(variant=args.variant, hidden=args.hidden, batch_size=args.batch, dtype=d)

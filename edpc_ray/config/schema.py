@@ -49,6 +49,7 @@ Variant = Literal["maddpg", "r_maddpg", "a_maddpg", "ra_maddpg"]
 Dtype = Literal["auto", "float32", "bfloat16"]
 NatureReward = Literal["online", "target"]
 ActorGradient = Literal["gumbel", "expected"]
+Bootstrap = Literal["policy", "greedy", "double"]
 ParentSelection = Literal["proportionate", "top_n"]
 SelectionForm = Literal["monotone", "paper"]
 Pairing = Literal["with_replacement", "distinct"]
@@ -133,6 +134,12 @@ class LearnerConfig(_Section):
         "gumbel",
         description="gumbel: ascend Q at a Gumbel-softmax sample of the own action (MADDPG) | expected: ascend "
         "sum_a pi(a|o) Q(.., e_a, ..), the exact expectation over the 5 one-hot own actions (no sampling noise)",
+    )
+    bootstrap: Bootstrap = Field(
+        "policy",
+        description="the own next action in the critic target: policy: pi'_i(o'_i), Q of following the policy "
+        "(MADDPG) | greedy: the best of the 5 one-hot actions under Q'_i (a best response to the others' pi', "
+        "Q-learning's max) | double: that action picked by the online Q_i, valued by Q'_i (double Q-learning)",
     )
     nature_lambda: float = Field(1.0, ge=0, description="lambda of the nature loss MSE(r^, r~) + lambda * mean(r^)")
     nature_reward: NatureReward = Field(
