@@ -52,8 +52,10 @@ def test_same_seed_same_numbers() -> None:
 
 
 @pytest.mark.parametrize(
-    "learner", [{}, {"entropy_bonus": 0.05, "entropy_target": 1.5}, {"n_step": 3, "actor_gradient": "expected"}]
-)
+    "learner",
+    [{}, {"entropy_bonus": 0.05, "entropy_target": 1.5}, {"n_step": 3, "actor_gradient": "expected"},
+     {"bootstrap": "double"}],
+)  # fmt: skip
 def test_checkpoint_restore_continues_identically(learner: dict[str, object]) -> None:
     """restore(checkpoint) on a fresh individual continues exactly as the original.
 

@@ -89,7 +89,8 @@ class LearnerConfig(_Section):
     default: no setting beat the defaults on every seed, and they take off about twice as late. ``entropy_bonus``,
     ``entropy_target``, ``actor_warmup`` and ``actor_delay`` are measured options (README, "An entropy bonus"):
     none of them lifted the mean over seeds, and nor did ``actor_gradient="expected"`` or ``n_step`` (README, "An
-    exact actor gradient and n-step returns")."""
+    exact actor gradient and n-step returns"). ``bootstrap="greedy"`` with the policy's embedding and relations
+    gave the best N = 3 mean so far (README, "A best-response critic target") at 1.56x the cost per update."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
