@@ -350,16 +350,23 @@ class AgentSetLearner(nn.Module):
         ``actor_gradient="gumbel"`` (MADDPG) evaluates Q at a Gumbel-softmax sample of pi_i and differentiates
         through the critic; ``"expected"`` ascends E_{a ~ pi_i}[Q_i(.., e_a, ..)] = sum_a pi_i(a|o_i) Q_i(.., e_a, ..)
         exactly, over the 5 one-hot own actions: a gradient with no sampling noise that compares all 5 actions
-        instead of following dQ/da at one sample (the critic is only evaluated, never differentiated)."""
+        instead of following dQ/da at one sample (the critic is only evaluated, never differentiated); ``"greedy"``
+        descends the cross-entropy -log pi_i(a*|o_i) towards a* = the one-hot own action of the highest
+        Q_i(.., e_a, ..) (policy iteration's greedy improvement, distilled): its gradient per logit is pi - e_a*,
+        which does not vanish when the softmax saturates on a worse action, where the other two's (through pi_a)
+        does."""
         cfg = self.config
         self.critic.requires_grad_(False)
         try:
             with self._autocast():
                 logits = self.policy(batch.obs, self.owner_agents)  # [N, M, 5]
-                if cfg.actor_gradient == "expected":
+                if cfg.actor_gradient != "gumbel":
                     with torch.no_grad():  # Q at each one-hot own action: constants for the policy's gradient
-                        q_all = self.critic.own_action_values(batch.obs, batch.actions, self.owner_agents)
-                    q = (torch.softmax(logits.float(), -1) * q_all.float()).sum(-1)  # [N, M]
+                        q_all = self.critic.own_action_values(batch.obs, batch.actions, self.owner_agents).float()
+                    if cfg.actor_gradient == "expected":
+                        q = (torch.softmax(logits.float(), -1) * q_all).sum(-1)  # [N, M]
+                    else:  # greedy: q is the log-likelihood of the best action, so -q is the cross-entropy
+                        q = torch.log_softmax(logits.float(), -1).gather(-1, q_all.argmax(-1, keepdim=True))[..., 0]
                 else:
                     own_actions = gumbel_softmax(logits, self.generator)
                     q = self.critic(batch.obs, batch.actions, self.owner_agents, own_actions=own_actions).float()

@@ -95,7 +95,7 @@ def test_a_quoted_number_is_refused_and_an_int_is_a_float(tmp_path):
 def test_sections_built_directly_raise_config_errors_and_are_frozen():
     with pytest.raises(ConfigError, match=r"learner\.variant must be one of maddpg, r_maddpg, a_maddpg, ra_maddpg"):
         LearnerConfig(variant="foo")
-    with pytest.raises(ConfigError, match=r"learner\.actor_gradient must be one of gumbel, expected"):
+    with pytest.raises(ConfigError, match=r"learner\.actor_gradient must be one of gumbel, expected, greedy"):
         LearnerConfig(actor_gradient="reinforce")
     with pytest.raises(ConfigError, match=r"learner\.n_step"):
         LearnerConfig(n_step=0)

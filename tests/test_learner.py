@@ -374,7 +374,8 @@ def test_bfloat16_update_is_finite_and_close_to_float32() -> None:
     [("ra_maddpg", 0.0, "gumbel", "policy"), ("maddpg", 0.0, "gumbel", "policy"),
      ("ra_maddpg", 0.5, "gumbel", "policy"), ("ra_maddpg", 0.0, "expected", "policy"),
      ("r_maddpg", 0.0, "expected", "policy"), ("ra_maddpg", 0.0, "gumbel", "greedy"),
-     ("r_maddpg", 0.0, "gumbel", "double")],
+     ("r_maddpg", 0.0, "gumbel", "double"), ("ra_maddpg", 0.0, "greedy", "greedy"),
+     ("r_maddpg", 0.0, "greedy", "policy")],
 )  # fmt: skip
 def test_per_agent_loop_reference_is_the_same_update(
     variant: str, entropy_bonus: float, actor_gradient: str, bootstrap: str, monkeypatch: pytest.MonkeyPatch
@@ -438,6 +439,26 @@ def test_expected_actor_gradient_moves_each_policy_towards_its_best_action() -> 
         after = torch.softmax(learner.policy(batch.obs, learner.owner_agents), -1).mean(1)
     rows = torch.arange(N_AGENTS)
     assert bool((after[rows, best] > before[rows, best]).all())
+
+
+def test_greedy_actor_gradient_is_the_cross_entropy_to_the_best_one_hot_action() -> None:
+    """With actor_gradient=greedy, the policy loss is -log pi_i(a*|o_i) per sample (a* = argmax_a Q_i(.., e_a,
+    ..)) plus the logit penalty, each agent's step raises pi(a*|o) on average, and no Gumbel noise is drawn."""
+    learner = _learner(actor_gradient="greedy", logit_penalty=0.0, lr_actor=1e-2)
+    batch = _batch()
+    with torch.no_grad():
+        q_all = learner.critic.own_action_values(batch.obs, batch.actions, learner.owner_agents)  # [N, M, 5]
+        best = q_all.argmax(-1)  # [N, M]
+        logits = learner.policy(batch.obs, learner.owner_agents)
+        cross_entropy = F.cross_entropy(logits.flatten(0, 1), best.flatten(), reduction="none").view(best.shape)
+        before = torch.softmax(logits, -1).gather(-1, best[..., None]).mean((1, 2))  # [N]
+    state = learner.generator.get_state()
+    loss = learner.actor_step(batch)
+    assert torch.equal(learner.generator.get_state(), state)
+    assert loss == pytest.approx(cross_entropy.mean().item(), rel=1e-5)
+    with torch.no_grad():
+        after = torch.softmax(learner.policy(batch.obs, learner.owner_agents), -1).gather(-1, best[..., None])
+    assert bool((after.mean((1, 2)) > before).all())
 
 
 @pytest.mark.parametrize("variant", ["ra_maddpg", "r_maddpg"])

@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
 from edpc_ray.bench import best_rate, machine_header
@@ -135,10 +136,13 @@ class PerAgentLoop:
             critic = nets["critic"]
             critic.requires_grad_(False)
             logits = nets["policy"](batch.obs, me)
-            if cfg.actor_gradient == "expected":
+            if cfg.actor_gradient != "gumbel":
                 with torch.no_grad():
                     q_all = critic.own_action_values(batch.obs, batch.actions, me)
-                q_pi = (torch.softmax(logits, -1) * q_all).sum(-1)
+                if cfg.actor_gradient == "expected":
+                    q_pi = (torch.softmax(logits, -1) * q_all).sum(-1)
+                else:
+                    q_pi = -F.cross_entropy(logits[0], q_all[0].argmax(-1), reduction="none")[None]
             else:
                 q_pi = critic(batch.obs, batch.actions, me, own_actions=gumbel_softmax(logits, self.generator))
             critic.requires_grad_(True)

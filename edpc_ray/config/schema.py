@@ -48,7 +48,7 @@ STRICT = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=Fals
 Variant = Literal["maddpg", "r_maddpg", "a_maddpg", "ra_maddpg"]
 Dtype = Literal["auto", "float32", "bfloat16"]
 NatureReward = Literal["online", "target"]
-ActorGradient = Literal["gumbel", "expected"]
+ActorGradient = Literal["gumbel", "expected", "greedy"]
 Bootstrap = Literal["policy", "greedy", "double"]
 ParentSelection = Literal["proportionate", "top_n"]
 SelectionForm = Literal["monotone", "paper"]
@@ -90,7 +90,8 @@ class LearnerConfig(_Section):
     ``entropy_target``, ``actor_warmup`` and ``actor_delay`` are measured options (README, "An entropy bonus"):
     none of them lifted the mean over seeds, and nor did ``actor_gradient="expected"`` or ``n_step`` (README, "An
     exact actor gradient and n-step returns"). ``bootstrap="greedy"`` with the policy's embedding and relations
-    gave the best N = 3 mean so far (README, "A best-response critic target") at 1.56x the cost per update."""
+    gave the best N = 3 mean so far (README, "A best-response critic target") at 1.28x (N = 3) to 1.56x (N = 6) the
+    cost per update."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
@@ -134,7 +135,9 @@ class LearnerConfig(_Section):
     actor_gradient: ActorGradient = Field(
         "gumbel",
         description="gumbel: ascend Q at a Gumbel-softmax sample of the own action (MADDPG) | expected: ascend "
-        "sum_a pi(a|o) Q(.., e_a, ..), the exact expectation over the 5 one-hot own actions (no sampling noise)",
+        "sum_a pi(a|o) Q(.., e_a, ..), the exact expectation over the 5 one-hot own actions (no sampling noise) | "
+        "greedy: descend the cross-entropy -log pi(a*|o) to the one-hot action a* of the highest Q(.., e_a, ..) "
+        "(greedy policy improvement; its gradient does not vanish when the softmax saturates)",
     )
     bootstrap: Bootstrap = Field(
         "policy",
