@@ -23,7 +23,7 @@ from edpc_ray.rollout import Episode, Policy
 from edpc_ray.seeding import derive_seed, torch_generator
 
 AgentWeights = dict[str, Tensor]  # one agent's networks and targets, CPU tensors keyed "role/param"
-POLICIES = ("learned", "scripted", "random", "nearest", "claimed")  # see edpc_ray.policies
+POLICIES = ("learned", "mode", "scripted", "random", "nearest", "claimed")  # mode: learned, argmax; edpc_ray.policies
 EVAL_BATCH = 256  # games per validation round
 
 
@@ -201,9 +201,11 @@ class Individual:
         return torch.cat(rows).cpu().numpy()
 
     def _policy(self, policy: str, rng: torch.Generator) -> Policy:
-        """The actions of ``policy`` (learned | scripted | random), drawing from ``rng``."""
+        """The actions of ``policy`` (one of ``POLICIES``), drawing from ``rng``."""
         if policy == "learned":
             return lambda obs, state: self.learner.act(obs, generator=rng)
+        if policy == "mode":
+            return lambda obs, state: self.learner.mode_actions(obs)
         if policy == "scripted":
             return lambda obs, state: scripted_actions(state)
         if policy == "nearest":

@@ -243,6 +243,13 @@ class AgentSetLearner(nn.Module):
         return actions.transpose(0, 1)
 
     @torch.no_grad()
+    def mode_actions(self, obs: EntityObs) -> Tensor:
+        """Actions [B, N, 5] for obs with leading [B, N]: each agent's most probable action, one-hot (the policy
+        played deterministically; ``act`` samples it, as MADDPG trains and evaluates)."""
+        logits = self.policy(obs, self.owner_agents)  # [N, B, 5]
+        return nn.functional.one_hot(logits.argmax(-1), N_ACTIONS).to(logits.dtype).transpose(0, 1)
+
+    @torch.no_grad()
     def action_distribution(self, obs: EntityObs) -> tuple[Tensor, Tensor]:
         """For obs with leading [B, N]: each agent's mean entropy (nats) of softmax(logits), [N] (ln 5 = uniform,
         0 = always one action), and its mean probability of each action, [N, 5]. An action whose probability

@@ -6,11 +6,12 @@ import copy
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from edpc_ray.config import IndividualConfig, LearnerConfig
-from edpc_ray.envs.food_collection import GameConfig, GameState, observe
+from edpc_ray.envs.food_collection import FoodCollection, GameConfig, GameState, observe
 from edpc_ray.individual import Individual, TrainReport, mean_of_made
 from edpc_ray.learner import lr_scale
 from edpc_ray.policies import claimed_food_actions, nearest_food_actions, scripted_actions
@@ -164,6 +165,21 @@ def test_coordination_heuristics_bracket_the_learner_ceiling() -> None:
     assert score["random"] < score["nearest"] < score["claimed"] < score["scripted"]
     fraction = {p: (score[p] - score["random"]) / (score["scripted"] - score["random"]) for p in score}
     assert 0.4 < fraction["nearest"] < 0.7 < fraction["claimed"] < 0.97  # README: 0.56 and 0.89 on 256 games
+
+
+def test_mode_plays_each_agents_most_probable_action_deterministically() -> None:
+    """policy="mode": one-hot argmax of each agent's logits, no random draw (two validations on the same games
+    agree exactly), and a policy that always prefers +x plays +x at full force."""
+    ind = _individual(3, sigma=0.0)
+    obs = FoodCollection(ind.game, 4, seed=3, check=False).reset()
+    actions = ind.learner.mode_actions(obs)
+    logits = ind.learner.policy(obs, ind.learner.owner_agents).transpose(0, 1)
+    assert actions.shape == (4, 3, 5) and torch.equal(actions.sum(-1), torch.ones(4, 3))
+    assert torch.equal(actions.argmax(-1), logits.argmax(-1))
+    assert np.array_equal(ind.validate(16, "true", "mode", seed=5), ind.validate(16, "true", "mode", seed=5))
+    with torch.no_grad():
+        ind.learner.policy.head.bias[:, 1] = 1e3  # +x dominates every other logit
+    assert bool((ind.learner.mode_actions(obs).argmax(-1) == 1).all())
 
 
 @pytest.mark.parametrize(

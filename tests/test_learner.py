@@ -265,11 +265,11 @@ def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:
     out = capsys.readouterr().out
     assert "edpc_ray bench learn: CPU" in out and "torch thread" in out
     assert "upd@50%" in out and "fin/best" in out and "nearest food" in out
-    assert "entropy" in out and "dead actions" in out
-    table = out.split("claimed\n")[-1].strip().splitlines()
+    assert "entropy" in out and "dead actions" in out and "  mode " in out
+    table = out.split("claimed  mode\n")[-1].strip().splitlines()
     assert len(table) == 1 and table[0].split()[:2] == ["2", "0"]
-    nearest, claimed = (float(x) for x in table[0].split()[-2:])  # fractions of the way, random 0, scripted 1
-    assert 0.2 < nearest < claimed <= 1.05
+    nearest, claimed, mode = (float(x) for x in table[0].split()[-3:])  # fractions of the way, random 0, scripted 1
+    assert 0.2 < nearest < claimed <= 1.05 and -1 < mode < 1.05
 
 
 def test_bench_learn_summary_over_seeds(capsys: pytest.CaptureFixture[str]) -> None:
@@ -291,7 +291,7 @@ def test_summary_is_mean_and_standard_error_over_seeds() -> None:
     from edpc_ray.bench.learn import Cell, Check, format_summary, mean_and_error, meets_target
 
     def cell(best: float, final: float, n: int = 3) -> Cell:
-        checks = (Check(10, 1.0, 0.0, best), *(Check(20 + k, 2.0, 0.0, final) for k in range(3)))
+        checks = (Check(10, 1.0, 0.0, best, mode=best + 0.05), *(Check(20 + k, 2.0, 0.0, final) for k in range(3)))
         return Cell(n, 3.0, -10.0, 100.0, checks)
 
     assert mean_and_error([0.5, 0.7]) == pytest.approx((0.6, 0.1))
@@ -300,7 +300,8 @@ def test_summary_is_mean_and_standard_error_over_seeds() -> None:
     assert meets_target(cell(0.72, 0.72, n=6)) and meets_target(cell(0.9, 0.9, n=4)) is None
     line = format_summary({0: [cell(0.85, 0.84)], 1: [cell(0.65, 0.60)]}).splitlines()[1]
     assert line.split()[:9] == ["3", "3", "2", "0.75", "±", "0.10", "0.72", "±", "0.12"]
-    assert "1/2" in line and "s0 0.85 / 0.84, s1 0.65 / 0.60" in line
+    assert line.split()[9:13] == ["1/2", "0.80", "±", "0.10"]  # the mode's best: 0.90 and 0.70
+    assert "s0 0.85 / 0.84, s1 0.65 / 0.60" in line
 
 
 def test_action_distribution_reports_entropy_and_dead_actions() -> None:

@@ -10,7 +10,9 @@ learned fraction: every agent to its nearest food ("nearest", no coordination: w
 alone asks for) and every agent to the food it is the closest agent to ("claimed", decentralised coordination
 that a policy with ``food_relations`` can express); see ``edpc_ray.policies``. Each check also prints the policy's
 mean action entropy on the validation games' first states and its dead actions there ((agent, action) pairs of
-mean probability below 1 %): an action the actor drove to ~0 early gets no gradient back (README, "Learning").
+mean probability below 1 %): an action the actor drove to ~0 early gets no gradient back (README, "Learning"), and
+the fraction of the policy played deterministically ("mode": each agent's most probable action, one-hot; the
+scores above sample the policy, as MADDPG trains and evaluates), whose best the tables add.
 
 The seed moves a run by more than most settings do, so ``--seeds 0 1 2 3`` trains every cell once per seed
 (``--jobs`` processes at a time, one thread each) and ends with a summary per cell: the mean and standard error
@@ -54,6 +56,7 @@ class Check(NamedTuple):
     fraction: float  # (score - random) / (scripted - random)
     entropy: float = float("nan")  # the policy's mean action entropy (nats) on the validation games' first states
     dead_actions: int = 0  # (agent, action) pairs of mean probability < DEAD_ACTION_P there
+    mode: float = float("nan")  # the fraction of the policy played by its most probable action (no sampling)
 
 
 class Cell(NamedTuple):
@@ -74,6 +77,11 @@ class Cell(NamedTuple):
     @property
     def best(self) -> Check:
         return max(self.checks, key=lambda c: c.fraction)
+
+    @property
+    def best_mode(self) -> float:
+        """The best fraction of the policy played deterministically (``Check.mode``) over the checks."""
+        return max((c.mode for c in self.checks), default=float("nan"))
 
     @property
     def final(self) -> float:
@@ -106,15 +114,15 @@ def learning_curve(
         start = time.perf_counter()
         ind.train(chunk_episodes)
         train_s += time.perf_counter() - start
-        s = score("learned")
+        s, mode = score("learned"), score("mode")
         entropy, probs = ind.learner.action_distribution(first_obs)
         check = Check(ind.updates, train_s, s, fraction_of(s, random, scripted), entropy.mean().item(),
-                      int((probs < DEAD_ACTION_P).sum()))  # fmt: skip
+                      int((probs < DEAD_ACTION_P).sum()), fraction_of(mode, random, scripted))  # fmt: skip
         checks.append(check)
         if log:
             print(f"    {prefix}N={n_agents} sigma={sigma:g}: {ind.updates:>6} updates {train_s:>7.1f} s  "
                   f"score {s:>6.1f}  fraction {check.fraction:>5.2f}  entropy {check.entropy:.2f}  dead actions "
-                  f"{check.dead_actions}/{probs.numel()}{_beta(ind)}", flush=True)  # fmt: skip
+                  f"{check.dead_actions}/{probs.numel()}  mode {check.mode:>5.2f}{_beta(ind)}", flush=True)  # fmt: skip
     return Cell(n_agents, sigma, random, scripted, tuple(checks), nearest, claimed)
 
 
@@ -130,7 +138,7 @@ def _reach(check: Check | None) -> str:
 def format_table(cells: list[Cell]) -> str:
     lines = [f"{'N':>3} {'sigma':>5} {'random':>6} {'script':>6} {'upd@50%':>7} {'s@50%':>6} {'upd@80%':>7} "
              f"{'s@80%':>6} {'best':>5} {'at upd':>6} {'final':>5} {'fin/best':>8} {'updates':>7} "
-             f"{'target':>6} {'nearest':>7} {'claimed':>7}"]  # fmt: skip
+             f"{'target':>6} {'nearest':>7} {'claimed':>7} {'mode':>5}"]  # fmt: skip
     for c in cells:
         best, hit = c.best, meets_target(c)
         met = "-" if hit is None else ("met" if hit else "MISSED")
@@ -138,7 +146,7 @@ def format_table(cells: list[Cell]) -> str:
             f"{c.n_agents:>3} {c.sigma:>5g} {c.random:>6.1f} {c.scripted:>6.1f} {_reach(c.first(0.5))} "
             f"{_reach(c.first(0.8))} {best.fraction:>5.2f} {best.updates:>6} {c.final:>5.2f} "
             f"{c.final / best.fraction if best.fraction > 0 else float('nan'):>8.2f} {c.checks[-1].updates:>7} "
-            f"{met:>6} {c.fraction(c.nearest):>7.2f} {c.fraction(c.claimed):>7.2f}"
+            f"{met:>6} {c.fraction(c.nearest):>7.2f} {c.fraction(c.claimed):>7.2f} {c.best_mode:>5.2f}"
         )
     return "\n".join(lines)
 
@@ -163,17 +171,20 @@ def mean_and_error(values: list[float]) -> tuple[float, float]:
 
 def format_summary(runs: dict[int, list[Cell]]) -> str:
     """Per (N, sigma) over the seeds of ``runs`` (seed -> its cells): best and final fraction, mean +- s.e., each
-    seed's best / final, and the seeds that met the target."""
-    lines = [f"{'N':>3} {'sigma':>5} {'seeds':>5} {'best':>11} {'final':>11} {'met':>5}  per seed (best / final)"]
+    seed's best / final, the seeds that met the target, and the best of the policy played by its mode."""
+    lines = [f"{'N':>3} {'sigma':>5} {'seeds':>5} {'best':>11} {'final':>11} {'met':>5} {'mode best':>11}  "
+             "per seed (best / final)"]  # fmt: skip
     keys = sorted({(c.n_agents, c.sigma) for cells in runs.values() for c in cells})
     for n, sigma in keys:
         cells = {seed: c for seed, cs in sorted(runs.items()) for c in cs if (c.n_agents, c.sigma) == (n, sigma)}
         best = mean_and_error([c.best.fraction for c in cells.values()])
         final = mean_and_error([c.final for c in cells.values()])
         met = [meets_target(c) for c in cells.values()]
+        mode = mean_and_error([c.best_mode for c in cells.values()])
         per_seed = ", ".join(f"s{seed} {c.best.fraction:.2f} / {c.final:.2f}" for seed, c in cells.items())
         lines.append(f"{n:>3} {sigma:>5g} {len(cells):>5} {best[0]:>5.2f} ± {best[1]:<4.2f} {final[0]:>5.2f} ± "
-                     f"{final[1]:<4.2f} {sum(bool(m) for m in met):>2}/{len(met):<2}  {per_seed}")  # fmt: skip
+                     f"{final[1]:<4.2f} {sum(bool(m) for m in met):>2}/{len(met):<2} {mode[0]:>5.2f} ± "
+                     f"{mode[1]:<4.2f}  {per_seed}")  # fmt: skip
     return "\n".join(lines)
 
 
