@@ -274,10 +274,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     foods = "L = N" if game.n_foods is None else f"L = {game.n_foods}"
     print(f"game: {foods} foods, {game.episode_length} steps, collision penalty {game.collision_penalty!r}, "
           f"occupancy bonus {game.occupancy_bonus}")  # fmt: skip
-    print(f"{args.episodes} episodes per N, {args.rewards} rewards, sigma={game.noise_rate:g}, the same games for "
+    print(f"{args.episodes} episodes per N, {args.rewards} rewards, sigma={game.noise_rate:g}, actions "
+          f"{args.actions}, the same games for "
           "the set, random and scripted (mean reward per agent and episode)")  # fmt: skip
     try:
-        rows = score_agent_set(agents, game, sizes, args.episodes, seed=args.seed, rewards=args.rewards)
+        rows = score_agent_set(
+            agents, game, sizes, args.episodes, seed=args.seed, rewards=args.rewards, actions=args.actions
+        )
     except ValueError as err:
         raise ConfigError(str(err)) from err
     print(format_rows(rows))
@@ -383,6 +386,12 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--noise-rate", type=float, help="sigma of the games (default: the config's)")
     evaluate.add_argument("--episodes", type=int, default=1000, help="episodes per N and policy")
     evaluate.add_argument("--rewards", choices=("true", "noisy"), default="true", help="score true r or received")
+    evaluate.add_argument(
+        "--actions",
+        choices=("sample", "mode"),
+        default="sample",
+        help="the set's actions: a sample of each policy (as trained) or its most probable one",
+    )
     evaluate.add_argument("--seed", type=int, default=0, help="seed of the games and the agents' sampling")
     evaluate.add_argument("--threads", type=int, default=1, help="torch threads")
     evaluate.add_argument("--record", metavar="PATH.json", help="write the rows (report: results/<name>/zero_shot/)")

@@ -24,6 +24,8 @@ from edpc_ray.policy import AgentSetPolicy, AgentWeights, architecture_of, fit_t
 from edpc_ray.results import ZERO_SHOT_SCHEMA
 from edpc_ray.seeding import derive_seed
 
+ACTIONS = ("sample", "mode")  # how the set's agents act (score_agent_set)
+
 
 @dataclass(frozen=True)
 class ZeroShotRow:
@@ -55,8 +57,14 @@ def score_agent_set(
     episodes: int,
     seed: int = 0,
     rewards: str = "true",
+    actions: str = "sample",
 ) -> list[ZeroShotRow]:
-    """The set, random and scripted at each N of ``n_agents`` on the same ``episodes`` games (see module doc)."""
+    """The set, random and scripted at each N of ``n_agents`` on the same ``episodes`` games (see module doc). The
+    set's ``actions``: "sample" (a Gumbel-softmax sample of each policy, as in training and validation) or "mode"
+    (each agent's most probable action, one-hot: deterministic, what the PettingZoo view's discrete actions get)."""
+    if actions not in ACTIONS:
+        raise ValueError(f"actions must be one of {', '.join(ACTIONS)}, got {actions!r}")
+    policy = "learned" if actions == "sample" else "mode"
     learner = evaluation_learner(agents)
     individual = IndividualConfig(n_envs=1, device="cpu", torch_threads=1)
     rows = []
@@ -65,8 +73,8 @@ def score_agent_set(
         players = fit_to_game(agents, n, size.n_foods)
         ind = Individual.from_agents(players, size, learner, individual, derive_seed(seed, "evaluate_init", n))
         games = derive_seed(seed, "evaluate", n)
-        score = {p: ind.episode_rewards(episodes, rewards, p, seed=games) for p in ("learned", "random", "scripted")}
-        per_episode = score["learned"].mean(1)
+        score = {p: ind.episode_rewards(episodes, rewards, p, seed=games) for p in (policy, "random", "scripted")}
+        per_episode = score[policy].mean(1)
         stderr = float(per_episode.std(ddof=1) / math.sqrt(episodes)) if episodes > 1 else math.nan
         rows.append(ZeroShotRow(n, float(per_episode.mean()), stderr, float(score["random"].mean()),
                                 float(score["scripted"].mean()), episodes))  # fmt: skip

@@ -109,6 +109,11 @@ def test_scores_at_3_and_6_agents(trained: tuple[Individual, Path]) -> None:
     assert table.splitlines()[0].split()[:2] == ["N", "learned"] and len(table.splitlines()) == 4
     again = score_agent_set(load_agent_set(path), GameConfig(noise_rate=2.0), [3], episodes=48, seed=0)
     assert again[0] == rows[0]  # the same seed, the same games and samples
+    mode = score_agent_set(load_agent_set(path), GameConfig(noise_rate=2.0), [3], episodes=48, seed=0, actions="mode")
+    assert (mode[0].random, mode[0].scripted) == (rows[0].random, rows[0].scripted)  # the same games
+    assert mode[0].learned != rows[0].learned and math.isfinite(mode[0].learned)
+    with pytest.raises(ValueError, match="actions must be one of sample, mode"):
+        score_agent_set(load_agent_set(path), GameConfig(), [3], episodes=4, actions="argmax")
 
 
 def test_mlp_sets_play_only_their_own_game_size() -> None:
