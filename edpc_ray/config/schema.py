@@ -91,7 +91,8 @@ class LearnerConfig(_Section):
     none of them lifted the mean over seeds, and nor did ``actor_gradient="expected"`` or ``n_step`` (README, "An
     exact actor gradient and n-step returns"). ``bootstrap="greedy"`` with the policy's embedding and relations
     gave the best N = 3 mean so far (README, "A best-response critic target") at 1.28x (N = 3) to 1.56x (N = 6) the
-    cost per update."""
+    cost per update; ``actor_gradient="greedy"`` keeps the policy from saturating at less cost but scored below
+    it over five seeds (README, "A greedy actor, sigma = 0, and the deterministic score")."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
