@@ -285,7 +285,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise ConfigError(str(err)) from err
     print(format_rows(rows))
     if args.record:
-        print(f"record: {write_zero_shot(args.record, rows, source, k, game.noise_rate, args.rewards)}")
+        print(f"record: {write_zero_shot(args.record, rows, source, k, game.noise_rate, args.rewards, args.actions)}")
     if args.video:
         path, reward = record_episode(agents, game.with_agents(sizes[0]), args.video, seed=args.seed)
         print(f"video: {path} (one episode at N={sizes[0]}, mean true reward {reward:.2f} per agent)")

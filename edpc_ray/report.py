@@ -261,7 +261,8 @@ def zero_shot_table(folder: str | Path) -> str:
         if not isinstance(z, dict) or z.get("schema") != ZERO_SHOT_SCHEMA:
             continue
         for r in z["rows"]:
-            lines.append(f"| {path.stem} ({z['set_size']} agents) | {z['noise_rate']:g} | {r['n_agents']} | "
+            played = ", mode" if z.get("actions") == "mode" else ""  # evaluate --actions mode: argmax actions
+            lines.append(f"| {path.stem} ({z['set_size']} agents{played}) | {z['noise_rate']:g} | {r['n_agents']} | "
                          f"{_num(r['learned'])} ± {_num(r['learned_stderr'])} | {_num(r['random'])} | "
                          f"{_num(r['scripted'])} | {_num(r['fraction_of_scripted'])} |")  # fmt: skip
     return "\n".join(lines) if len(lines) > 2 else "_no zero-shot records (`evaluate --record`)_"

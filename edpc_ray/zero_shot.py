@@ -91,12 +91,16 @@ def format_rows(rows: list[ZeroShotRow]) -> str:
     return "\n".join(lines)
 
 
-def write_zero_shot(path: str | Path, rows: list[ZeroShotRow], source: str, k: int, sigma: float, rewards: str) -> Path:
-    """Write ``evaluate``'s rows as a JSON record (``report --results`` reads ``<results>/zero_shot/*.json``)."""
+def write_zero_shot(
+    path: str | Path, rows: list[ZeroShotRow], source: str, k: int, sigma: float, rewards: str, actions: str = "sample"
+) -> Path:
+    """Write ``evaluate``'s rows as a JSON record (``report --results`` reads ``<results>/zero_shot/*.json``);
+    ``actions`` is how the set played (``score_agent_set``; a record without it is from "sample")."""
     import json
 
     record = {
         "schema": ZERO_SHOT_SCHEMA, "source": source, "set_size": k, "noise_rate": sigma, "rewards": rewards,
+        "actions": actions,
         "rows": [{**dataclasses.asdict(r), "fraction_of_scripted": r.fraction_of_scripted} for r in rows],
     }  # fmt: skip
     path = Path(path)

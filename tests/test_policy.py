@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -187,6 +188,11 @@ def test_cli_evaluate_records_rows_that_the_report_renders(
     for row, line in zip(printed, table[2:], strict=True):  # the report shows the numbers evaluate printed
         assert f"| {row[0]} | {row[1]} ± {row[3]} | {row[4]} | {row[5]} |" in line
     assert zero_shot_table(tmp_path / "nothing").startswith("_no zero-shot records")
+    mode = tmp_path / "results" / "zero_shot" / "set3_mode.json"
+    assert main.cli([*argv[:8], str(mode), *argv[9:], "--actions", "mode"]) == 0
+    assert "actions mode" in capsys.readouterr().out
+    assert json.loads(mode.read_text())["actions"] == "mode"
+    assert zero_shot_table(tmp_path / "results").splitlines()[4].startswith("| set3_mode (3 agents, mode) | 0 | 3 | ")
 
 
 @pytest.mark.parametrize(
