@@ -92,7 +92,7 @@ class LearnerConfig(_Section):
     exact actor gradient and n-step returns"). ``bootstrap="greedy"`` with the policy's embedding and relations
     gave the best N = 3 mean so far (README, "A best-response critic target") at 1.28x (N = 3) to 1.56x (N = 6) the
     cost per update; ``actor_gradient="greedy"`` keeps the policy from saturating at less cost but scored below
-    it over five seeds (README, "A greedy actor, sigma = 0, and the deterministic score")."""
+    it over six seeds, sampled (README, "A greedy actor, sigma = 0, and the deterministic score")."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
