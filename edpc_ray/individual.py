@@ -17,6 +17,7 @@ from torch import Tensor
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import EntityObs, FoodCollection, GameConfig, GameState
 from edpc_ray.learner import AgentSetLearner, actor_due, lr_scale
+from edpc_ray.nets import epsilon_actions
 from edpc_ray.policies import claimed_food_actions, nearest_food_actions, scripted_actions, uniform_actions
 from edpc_ray.replay import Replay
 from edpc_ray.rollout import Episode, Policy
@@ -130,16 +131,19 @@ class Individual:
 
     def _exploring_policy(self) -> Policy:
         """The training games' actions: Gumbel-softmax samples, with noise fresh each step (MADDPG) or held for
-        ``exploration_hold`` steps, so an agent's random preference lasts long enough to reach somewhere new."""
-        hold = self.learner_config.exploration_hold
+        ``exploration_hold`` steps, so an agent's random preference lasts long enough to reach somewhere new; then,
+        with probability ``exploration_epsilon`` per agent and step, a uniform one-hot action instead, so every
+        agent's critic keeps seeing every action even where its policy has collapsed onto one."""
+        hold, epsilon = self.learner_config.exploration_hold, self.learner_config.exploration_epsilon
+        learner = self.learner
         if hold == 1:
-            return lambda obs, state: self.learner.act(obs)
+            return lambda obs, state: epsilon_actions(learner.act(obs), epsilon, learner.generator)
         held: list[Tensor] = []
 
         def act(obs: EntityObs, state: GameState) -> Tensor:
             if state.step % hold == 0 or not held:
-                held[:] = [self.learner.exploration_noise(self.envs.batch_size)]
-            return self.learner.act(obs, noise=held[0])
+                held[:] = [learner.exploration_noise(self.envs.batch_size)]
+            return epsilon_actions(learner.act(obs, noise=held[0]), epsilon, learner.generator)
 
         return act
 

@@ -461,6 +461,18 @@ def gumbel_softmax(logits: Tensor, generator: torch.Generator | None, temperatur
     return torch.softmax((logits + gumbel) / temperature, -1)
 
 
+def epsilon_actions(actions: Tensor, epsilon: float, generator: torch.Generator | None) -> Tensor:
+    """``actions`` [..., 5] with each row replaced, with probability ``epsilon`` independently, by a uniformly drawn
+    one-hot action (epsilon-greedy exploration on top of the policy's sample); ``epsilon`` 0 draws nothing."""
+    if epsilon <= 0:
+        return actions
+    lead = actions.shape[:-1]
+    explore = torch.rand(lead, generator=generator, device=actions.device) < epsilon
+    pick = torch.randint(N_ACTIONS, lead, generator=generator, device=actions.device)
+    one_hot = nn.functional.one_hot(pick, N_ACTIONS).to(actions.dtype)
+    return torch.where(explore.unsqueeze(-1), one_hot, actions)
+
+
 def gumbel_noise(
     shape: Sequence[int], generator: torch.Generator | None, device: torch.device, dtype: torch.dtype = torch.float32
 ) -> Tensor:

@@ -56,6 +56,7 @@ def test_paper_settings():
         (["learner.lr_actor=1e400"], "learner.lr_actor must be a finite number"),
         (["learner.hidden=true"], "learner.hidden must be an integer"),
         (["learner.gamma=2"], "learner.gamma must be in [0, 1]"),
+        (["learner.exploration_epsilon=1.5"], "learner.exploration_epsilon must be in [0, 1]"),
         (
             ["learner.warmup_transitions=2000", "learner.replay_capacity=1000"],
             "learner.warmup_transitions (2000) must be <= learner.replay_capacity (1000)",

@@ -303,6 +303,22 @@ def test_exploration_hold_draws_noise_once_per_hold(hold: int, draws: int) -> No
         assert torch.allclose(ind.learner.act(obs, noise=drawn[-1]), expected)
 
 
+def test_exploration_epsilon_stores_uniform_one_hot_actions() -> None:
+    """learner.exploration_epsilon = 1: every training action is a one-hot action (the replay holds what was
+    played); 0 (the default) stores the policy's soft Gumbel samples, as MADDPG does."""
+
+    def stored(epsilon: float) -> torch.Tensor:
+        ind = Individual(GameConfig(n_agents=3), LearnerConfig(exploration_epsilon=epsilon, **SMALL),
+                         IndividualConfig(n_envs=4), seed=2)  # fmt: skip
+        ind.train(4)
+        return ind.replay.actions[: len(ind.replay)]
+
+    one_hot, soft = stored(1.0), stored(0.0)
+    assert len(one_hot) == 100 and torch.equal(one_hot.sum(-1), torch.ones(100, 3))
+    assert set(one_hot.unique().tolist()) == {0.0, 1.0} and len(one_hot.argmax(-1).unique()) == 5
+    assert ((soft > 0) & (soft < 1)).float().mean() > 0.9
+
+
 def test_actor_warmup_holds_the_policy_then_releases_it() -> None:
     """With ``actor_warmup`` W the first W updates leave every policy weight alone (the critic still learns) and
     report no actor loss; after W the policy moves."""

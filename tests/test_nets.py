@@ -20,6 +20,7 @@ from edpc_ray.nets import (
     ObsEncoder,
     StackedLinear,
     entity_features,
+    epsilon_actions,
     owner_slice,
 )
 
@@ -247,3 +248,20 @@ def test_owner_slice_copies() -> None:
         next(single.parameters()).add_(1.0)
     assert not torch.equal(next(single.parameters())[0], next(policy.parameters())[2])
     assert all(p.shape[0] == 1 for p in single.parameters())
+
+
+def test_epsilon_actions_replace_a_share_of_rows_by_uniform_one_hot_actions() -> None:
+    """epsilon 0 returns the input without a draw; epsilon 1 a one-hot action per row, every action drawn;
+    0.3 replaces ~30 % of rows (20,000 rows: 0.3 +- 0.015 is ~4.6 standard deviations) and leaves the rest."""
+    soft = torch.softmax(torch.randn(4000, 5, 5, generator=torch.Generator().manual_seed(1)), -1)
+    rng = torch.Generator().manual_seed(7)
+    before = rng.get_state()
+    assert epsilon_actions(soft, 0.0, rng) is soft and torch.equal(rng.get_state(), before)
+    every = epsilon_actions(soft, 1.0, rng)
+    assert torch.equal(every.sum(-1), torch.ones(4000, 5)) and set(every.unique().tolist()) == {0.0, 1.0}
+    assert (torch.bincount(every.argmax(-1).flatten(), minlength=5) > 3000).all()
+    mixed = epsilon_actions(soft, 0.3, torch.Generator().manual_seed(3))
+    changed = (mixed != soft).any(-1)
+    assert abs(changed.float().mean().item() - 0.3) < 0.015
+    assert torch.equal(mixed[~changed], soft[~changed]) and set(mixed[changed].unique().tolist()) <= {0.0, 1.0}
+    assert torch.equal(mixed, epsilon_actions(soft, 0.3, torch.Generator().manual_seed(3)))  # the generator decides

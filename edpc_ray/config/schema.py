@@ -160,6 +160,11 @@ class LearnerConfig(_Section):
     exploration_hold: Int = Field(
         1, gt=0, description="training games hold each agent's Gumbel noise for this many steps (1: fresh each step)"
     )
+    exploration_epsilon: float = Field(
+        0.0, ge=0, le=1,
+        description="training games: each agent's action is, with this probability per step, a uniform one-hot "
+        "action instead of its policy's sample (0: MADDPG's Gumbel exploration alone)",
+    )  # fmt: skip
     replay_capacity: Int = Field(1_000_000, gt=0, description="transitions (joint steps of one game)")
     dtype: Dtype = Field(
         "auto", description="auto (bf16 where native: CUDA, avx512_bf16 or AMX; else fp32) | float32 | bfloat16"
