@@ -266,10 +266,35 @@ def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:
     assert "edpc_ray bench learn: CPU" in out and "torch thread" in out
     assert "upd@50%" in out and "fin/best" in out and "nearest food" in out
     assert "entropy" in out and "dead actions" in out and "  mode " in out
-    table = out.split("claimed  mode\n")[-1].strip().splitlines()
+    assert "idle agents" in out
+    table = out.split("claimed  mode idle\n")[-1].strip().splitlines()
     assert len(table) == 1 and table[0].split()[:2] == ["2", "0"]
-    nearest, claimed, mode = (float(x) for x in table[0].split()[-3:])  # fractions of the way, random 0, scripted 1
+    nearest, claimed, mode = (float(x) for x in table[0].split()[-4:-1])  # fractions: random 0, scripted 1
     assert 0.2 < nearest < claimed <= 1.05 and -1 < mode < 1.05
+    assert table[0].split()[-1] in ("0", "1", "2")  # idle agents at the last check, of N = 2
+
+
+def test_ends_on_food_is_the_share_of_games_an_agent_ends_within_reach_of_a_food() -> None:
+    """With every agent holding still ('no force' from the start, zero initial velocity) an agent ends on a food in
+    the validation games where it starts within the occupancy distance of one (but for the few games where two
+    agents start in contact and push each other); the share is per agent."""
+    from edpc_ray.bench.learn import VALIDATION_SEED, ends_on_food
+    from edpc_ray.config import IndividualConfig
+    from edpc_ray.envs.food_collection import OCCUPANCY_DIST, EntityObs, FoodCollection, GameConfig
+    from edpc_ray.individual import Individual
+
+    ind = Individual(GameConfig(n_agents=3), LearnerConfig(hidden=8, batch_size=8), IndividualConfig(n_envs=2), 0)
+
+    def hold_still(obs: EntityObs) -> torch.Tensor:
+        return F.one_hot(torch.zeros(obs.self_.shape[:2], dtype=torch.long), 5).float()  # action 0: no force
+
+    ind.learner.mode_actions = hold_still  # type: ignore[method-assign]
+    games = FoodCollection(ind.game, 4000, seed=VALIDATION_SEED, check=False)
+    games.reset()  # what an episode starts from (as validation's games do)
+    start = games.state
+    expected = (torch.cdist(start.agent_pos, start.food_pos) < OCCUPANCY_DIST).any(-1).float().mean(0)
+    share = ends_on_food(ind, 4000)
+    assert share.shape == (3,) and float((share - expected).abs().max()) <= 3 / 4000 and float(share.min()) > 0
 
 
 def test_bench_learn_summary_over_seeds(capsys: pytest.CaptureFixture[str]) -> None:

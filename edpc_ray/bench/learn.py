@@ -12,7 +12,10 @@ that a policy with ``food_relations`` can express); see ``edpc_ray.policies``. E
 mean action entropy on the validation games' first states and its dead actions there ((agent, action) pairs of
 mean probability below 1 %): an action the actor drove to ~0 early gets no gradient back (README, "Learning"), and
 the fraction of the policy played deterministically ("mode": each agent's most probable action, one-hot; the
-scores above sample the policy, as MADDPG trains and evaluates), whose best the tables add.
+scores above sample the policy, as MADDPG trains and evaluates), whose best the tables add, and its idle agents:
+agents that end fewer than 10 % of those games (played by the mode) on a food. An idle agent is the failure of
+the seeds that stall (README, "What a stalled seed does"): one agent that never learned while the others hold
+their foods, which EDPC's reward-guided mutation repairs and one individual trained alone does not.
 
 The seed moves a run by more than most settings do, so ``--seeds 0 1 2 3`` trains every cell once per seed
 (``--jobs`` processes at a time, one thread each) and ends with a summary per cell: the mean and standard error
@@ -32,8 +35,9 @@ import torch
 
 from edpc_ray.bench import machine_header
 from edpc_ray.config import IndividualConfig, LearnerConfig
-from edpc_ray.envs.food_collection import FoodCollection, GameConfig
+from edpc_ray.envs.food_collection import OCCUPANCY_DIST, FoodCollection, GameConfig
 from edpc_ray.individual import Individual
+from edpc_ray.rollout import Episode
 
 DEFAULT_AGENTS, DEFAULT_SIGMAS = (3, 6), (0.0, 3.0)
 DEFAULT_UPDATES = {3: 8000, 6: 6000}  # per N; ~2x the updates to the best seen with the test settings (N = 3)
@@ -41,7 +45,17 @@ THRESHOLDS = (0.5, 0.8)
 FINAL_CHECKS = 3  # the final fraction is the mean of the last this many validations
 VALIDATION_SEED = 12345  # the fixed noise-free games every validation plays
 DEAD_ACTION_P = 0.01  # an (agent, action) pair below this mean probability counts as dead
+IDLE_ON_FOOD = 0.1  # an agent that ends fewer than this share of the validation games on a food is idle
 TARGETS = {3: 0.8, 6: 0.7}  # issue 9: best fraction, with final >= 95 % of best
+
+
+def ends_on_food(ind: Individual, episodes: int) -> torch.Tensor:
+    """Each agent's share of the fixed validation games that it ends on a food (within the occupancy distance),
+    the policy played by its mode: [N]."""
+    games = FoodCollection(ind.game, episodes, seed=VALIDATION_SEED, device=ind.device, check=False)
+    Episode(games, lambda obs, state: ind.learner.mode_actions(obs)).play()
+    dist = torch.cdist(games.state.agent_pos, games.state.food_pos)  # [B, N, L]
+    return (dist < OCCUPANCY_DIST).any(-1).float().mean(0)
 
 
 def fraction_of(score: float, random: float, scripted: float) -> float:
@@ -57,6 +71,7 @@ class Check(NamedTuple):
     entropy: float = float("nan")  # the policy's mean action entropy (nats) on the validation games' first states
     dead_actions: int = 0  # (agent, action) pairs of mean probability < DEAD_ACTION_P there
     mode: float = float("nan")  # the fraction of the policy played by its most probable action (no sampling)
+    idle_agents: int = -1  # agents ending < IDLE_ON_FOOD of the mode policy's validation games on a food (-1: n/a)
 
 
 class Cell(NamedTuple):
@@ -116,13 +131,15 @@ def learning_curve(
         train_s += time.perf_counter() - start
         s, mode = score("learned"), score("mode")
         entropy, probs = ind.learner.action_distribution(first_obs)
+        idle = int((ends_on_food(ind, validation_episodes) < IDLE_ON_FOOD).sum())
         check = Check(ind.updates, train_s, s, fraction_of(s, random, scripted), entropy.mean().item(),
-                      int((probs < DEAD_ACTION_P).sum()), fraction_of(mode, random, scripted))  # fmt: skip
+                      int((probs < DEAD_ACTION_P).sum()), fraction_of(mode, random, scripted), idle)  # fmt: skip
         checks.append(check)
         if log:
             print(f"    {prefix}N={n_agents} sigma={sigma:g}: {ind.updates:>6} updates {train_s:>7.1f} s  "
                   f"score {s:>6.1f}  fraction {check.fraction:>5.2f}  entropy {check.entropy:.2f}  dead actions "
-                  f"{check.dead_actions}/{probs.numel()}  mode {check.mode:>5.2f}{_beta(ind)}", flush=True)  # fmt: skip
+                  f"{check.dead_actions}/{probs.numel()}  mode {check.mode:>5.2f}  idle agents {idle}/{n_agents}"
+                  f"{_beta(ind)}", flush=True)  # fmt: skip
     return Cell(n_agents, sigma, random, scripted, tuple(checks), nearest, claimed)
 
 
@@ -138,7 +155,7 @@ def _reach(check: Check | None) -> str:
 def format_table(cells: list[Cell]) -> str:
     lines = [f"{'N':>3} {'sigma':>5} {'random':>6} {'script':>6} {'upd@50%':>7} {'s@50%':>6} {'upd@80%':>7} "
              f"{'s@80%':>6} {'best':>5} {'at upd':>6} {'final':>5} {'fin/best':>8} {'updates':>7} "
-             f"{'target':>6} {'nearest':>7} {'claimed':>7} {'mode':>5}"]  # fmt: skip
+             f"{'target':>6} {'nearest':>7} {'claimed':>7} {'mode':>5} {'idle':>4}"]  # fmt: skip
     for c in cells:
         best, hit = c.best, meets_target(c)
         met = "-" if hit is None else ("met" if hit else "MISSED")
@@ -146,7 +163,8 @@ def format_table(cells: list[Cell]) -> str:
             f"{c.n_agents:>3} {c.sigma:>5g} {c.random:>6.1f} {c.scripted:>6.1f} {_reach(c.first(0.5))} "
             f"{_reach(c.first(0.8))} {best.fraction:>5.2f} {best.updates:>6} {c.final:>5.2f} "
             f"{c.final / best.fraction if best.fraction > 0 else float('nan'):>8.2f} {c.checks[-1].updates:>7} "
-            f"{met:>6} {c.fraction(c.nearest):>7.2f} {c.fraction(c.claimed):>7.2f} {c.best_mode:>5.2f}"
+            f"{met:>6} {c.fraction(c.nearest):>7.2f} {c.fraction(c.claimed):>7.2f} {c.best_mode:>5.2f} "
+            f"{c.checks[-1].idle_agents:>4}"
         )
     return "\n".join(lines)
 
