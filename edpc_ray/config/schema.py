@@ -93,9 +93,9 @@ class LearnerConfig(_Section):
     gave the best N = 3 mean so far (README, "A best-response critic target") at 1.28x (N = 3) to 1.56x (N = 6) the
     cost per update; ``actor_gradient="greedy"`` keeps the policy from saturating at less cost but scored below
     it over six seeds, sampled (README, "A greedy actor, sigma = 0, and the deterministic score").
-    ``exploration_epsilon`` (0.74 +- 0.03 over six seeds with the greedy actor, no better than without) did not
-    repair the seed that stalls, whose failure is one agent that never learns (README, "What a stalled seed
-    does"); EDPC's reward-guided mutation does."""
+    ``exploration_epsilon`` (0.74 +- 0.03 over six seeds with the greedy actor, no better than without) left the
+    seed that stalls at 0.64; its failure is one agent that never learns (README, "What a stalled seed
+    does"), which EDPC's reward-guided mutation repairs."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
