@@ -274,14 +274,15 @@ def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:
     assert table[0].split()[-1] in ("0", "1", "2")  # idle agents at the last check, of N = 2
 
 
-def test_ends_on_food_is_the_share_of_games_an_agent_ends_within_reach_of_a_food() -> None:
+def test_mode_validation_is_the_mode_score_and_the_share_of_games_an_agent_ends_on_a_food() -> None:
     """With every agent holding still ('no force' from the start, zero initial velocity) an agent ends on a food in
     the validation games where it starts within the occupancy distance of one (but for the few games where two
-    agents start in contact and push each other); the share is per agent."""
-    from edpc_ray.bench.learn import VALIDATION_SEED, ends_on_food
+    agents start in contact and push each other); the share is per agent, over rounds of EVAL_BATCH games as
+    validation plays them, and the score is validation's mode score to the bit."""
+    from edpc_ray.bench.learn import VALIDATION_SEED, mode_validation
     from edpc_ray.config import IndividualConfig
     from edpc_ray.envs.food_collection import OCCUPANCY_DIST, EntityObs, FoodCollection, GameConfig
-    from edpc_ray.individual import Individual
+    from edpc_ray.individual import EVAL_BATCH, Individual
 
     ind = Individual(GameConfig(n_agents=3), LearnerConfig(hidden=8, batch_size=8), IndividualConfig(n_envs=2), 0)
 
@@ -289,12 +290,17 @@ def test_ends_on_food_is_the_share_of_games_an_agent_ends_within_reach_of_a_food
         return F.one_hot(torch.zeros(obs.self_.shape[:2], dtype=torch.long), 5).float()  # action 0: no force
 
     ind.learner.mode_actions = hold_still  # type: ignore[method-assign]
-    games = FoodCollection(ind.game, 4000, seed=VALIDATION_SEED, check=False)
-    games.reset()  # what an episode starts from (as validation's games do)
-    start = games.state
-    expected = (torch.cdist(start.agent_pos, start.food_pos) < OCCUPANCY_DIST).any(-1).float().mean(0)
-    share = ends_on_food(ind, 4000)
+    episodes = 4000  # 15 rounds of 256 games and one of 160
+    games = FoodCollection(ind.game, EVAL_BATCH, seed=VALIDATION_SEED, check=False)
+    starts = []
+    for done in range(0, episodes, EVAL_BATCH):
+        games.reset()  # what each round's episode starts from (as validation's games do)
+        start = games.state
+        starts.append((torch.cdist(start.agent_pos, start.food_pos) < OCCUPANCY_DIST).any(-1)[: episodes - done])
+    expected = torch.cat(starts).float().mean(0)
+    score, share = mode_validation(ind, episodes)
     assert share.shape == (3,) and float((share - expected).abs().max()) <= 3 / 4000 and float(share.min()) > 0
+    assert score == float(ind.validate(episodes, rewards="true", policy="mode", seed=VALIDATION_SEED).mean())
 
 
 def test_bench_learn_summary_over_seeds(capsys: pytest.CaptureFixture[str]) -> None:

@@ -6,6 +6,8 @@ the critic's target reward from the online nature actor (eq. 11), other learner 
 (gamma 0.95, tau 0.01, lambda 1, clip 0.5). Training stops as soon as a 128-episode validation passes
 random + 30 (past the takeoff, so that the final 256-episode validation is not read at the edge of the bar), or
 after the episode budget; the budget is in episodes, not seconds, so the same seed gives the same run.
+The two noise rates train at once in two worker processes of one thread each, so on 2 cores the pair takes
+the time of one.
 
 Measured on the 2-core development machine (one thread; CPU seconds of the test process): over seeds 1-4 a
 128-episode validation first passed random + 20 after 1,100-1,900 updates (59-106 s) at sigma = 0 and after
@@ -27,7 +29,9 @@ about +107 and is printed for reference only.
 
 from __future__ import annotations
 
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
@@ -64,12 +68,35 @@ def learn(sigma: float, seed: int, learner: LearnerConfig = LEARNER, n_agents: i
     after = float(ind.validate(FINAL_EPISODES, rewards="true").mean())
     result = {"random": random, "scripted": scripted, "before": before, "after": after,
               "updates": ind.updates, "episodes": ind.episodes_done, "cpu_s": time.process_time() - start}  # fmt: skip
-    print(f"sigma={sigma} seed={seed}: " + ", ".join(f"{k} {v:.1f}" for k, v in result.items()))
     return result
 
 
+SIGMAS = (0.0, 3.0)
+
+
+def _learn_one_thread(sigma: float, seed: int) -> dict[str, float]:
+    """``learn`` in a worker process with one torch thread, as in the individual actors."""
+    import torch
+
+    torch.set_num_threads(1)
+    return learn(sigma, seed)
+
+
+@pytest.fixture(scope="module")
+def learned() -> dict[float, dict[str, float]]:
+    """Both noise rates trained at once, one process each (the two runs are independent and single-threaded, so on
+    2 cores the pair takes the time of one)."""
+    context = multiprocessing.get_context("spawn")  # no fork of a process that has imported torch
+    with ProcessPoolExecutor(max_workers=len(SIGMAS), mp_context=context) as pool:
+        futures = {sigma: pool.submit(_learn_one_thread, sigma, 1) for sigma in SIGMAS}
+        results = {sigma: future.result() for sigma, future in futures.items()}
+    for sigma, result in results.items():
+        print(f"sigma={sigma} seed=1: " + ", ".join(f"{k} {v:.1f}" for k, v in result.items()))
+    return results
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("sigma", [0.0, 3.0])
-def test_ra_maddpg_beats_random(sigma: float) -> None:
-    result = learn(sigma, seed=1)
+@pytest.mark.parametrize("sigma", SIGMAS)
+def test_ra_maddpg_beats_random(sigma: float, learned: dict[float, dict[str, float]]) -> None:
+    result = learned[sigma]
     assert result["after"] > result["random"] + MARGIN, result

@@ -36,7 +36,7 @@ import torch
 from edpc_ray.bench import machine_header
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import OCCUPANCY_DIST, FoodCollection, GameConfig
-from edpc_ray.individual import Individual
+from edpc_ray.individual import EVAL_BATCH, Individual
 from edpc_ray.rollout import Episode
 
 DEFAULT_AGENTS, DEFAULT_SIGMAS = (3, 6), (0.0, 3.0)
@@ -49,13 +49,21 @@ IDLE_ON_FOOD = 0.1  # an agent that ends fewer than this share of the validation
 TARGETS = {3: 0.8, 6: 0.7}  # issue 9: best fraction, with final >= 95 % of best
 
 
-def ends_on_food(ind: Individual, episodes: int) -> torch.Tensor:
-    """Each agent's share of the fixed validation games that it ends on a food (within the occupancy distance),
-    the policy played by its mode: [N]."""
-    games = FoodCollection(ind.game, episodes, seed=VALIDATION_SEED, device=ind.device, check=False)
-    Episode(games, lambda obs, state: ind.learner.mode_actions(obs)).play()
-    dist = torch.cdist(games.state.agent_pos, games.state.food_pos)  # [B, N, L]
-    return (dist < OCCUPANCY_DIST).any(-1).float().mean(0)
+def mode_validation(ind: Individual, episodes: int) -> tuple[float, torch.Tensor]:
+    """The policy played by its mode on the fixed validation games: its score (mean per-agent true episode reward,
+    as ``ind.validate(episodes, "true", "mode", VALIDATION_SEED)`` computes it) and each agent's share of the games
+    that it ends on a food (within the occupancy distance), [N]: one rollout for both."""
+    games = FoodCollection(ind.game, min(episodes, EVAL_BATCH), seed=VALIDATION_SEED, device=ind.device, check=False)
+    rewards, on_food, done = [], [], 0
+    while done < episodes:
+        episode = Episode(games, lambda obs, state: ind.learner.mode_actions(obs), dtype=torch.float64).play()
+        take = min(games.batch_size, episodes - done)
+        rewards.append(episode.true_reward[:take])
+        dist = torch.cdist(games.state.agent_pos, games.state.food_pos)[:take]  # [take, N, L]
+        on_food.append((dist < OCCUPANCY_DIST).any(-1))
+        done += take
+    score = float(torch.cat(rewards).cpu().numpy().mean(0).mean())  # validate's order of summation
+    return score, torch.cat(on_food).float().mean(0)
 
 
 def fraction_of(score: float, random: float, scripted: float) -> float:
@@ -129,9 +137,10 @@ def learning_curve(
         start = time.perf_counter()
         ind.train(chunk_episodes)
         train_s += time.perf_counter() - start
-        s, mode = score("learned"), score("mode")
+        s = score("learned")
+        mode, on_food = mode_validation(ind, validation_episodes)
         entropy, probs = ind.learner.action_distribution(first_obs)
-        idle = int((ends_on_food(ind, validation_episodes) < IDLE_ON_FOOD).sum())
+        idle = int((on_food < IDLE_ON_FOOD).sum())
         check = Check(ind.updates, train_s, s, fraction_of(s, random, scripted), entropy.mean().item(),
                       int((probs < DEAD_ACTION_P).sum()), fraction_of(mode, random, scripted), idle)  # fmt: skip
         checks.append(check)
