@@ -96,7 +96,7 @@ def test_failed_trials_are_listed_and_a_stopped_sweep_resumes(ray_local, tmp_pat
     from edpc_ray.sweep import parse_grid, run_sweep
 
     # Stage 2 long enough that the kill lands in it; the cuda trial fails at once (the cluster has no GPU).
-    config = smoke_config(tmp_path, "name=sweeptest", "curriculum.stage_episodes=[64,320]")
+    config = smoke_config(tmp_path, "name=sweeptest", "curriculum.stage_episodes=[64,160]")
     grid = parse_grid(["individual.device=cpu,cuda"])
     stop = threading.Event()
     killer = threading.Thread(target=_kill_after_first_stage, args=(ray_local, tmp_path / "runs", stop))

@@ -79,7 +79,7 @@ def _steps(client: MlflowClient, run_id: str, key: str) -> list[int]:
 
 
 # Stage 2 is long enough that the Ctrl-C, sent after 32 of its episodes, lands well before it can finish
-STAGE2 = 320
+STAGE2 = 160
 
 
 def test_resume_after_stopping_the_driver_mid_stage(tmp_path):
@@ -111,7 +111,7 @@ def test_resume_after_stopping_the_driver_mid_stage(tmp_path):
     record = Storage(str(tmp_path / "runs" / "resumetest" / run_id)).load_json("controller.json")
     assert record["finished_stages"] == [0, 1]
     assert client.get_run(run_id).info.status == "FINISHED"
-    stage2 = list(range(32, STAGE2 + 1, 32))  # progress chunks of a tenth of the stage; curves every 16 episodes
+    stage2 = list(range(STAGE2 // 10, STAGE2 + 1, STAGE2 // 10))  # progress chunks of a tenth of the stage
     both = [16, 32, 48, 64] + [64 + e for e in stage2]
     assert _steps(client, run_id, "train/true_reward") == both
     assert _steps(client, run_id, "train/n_agents") == both
