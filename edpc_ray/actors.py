@@ -109,6 +109,9 @@ class RayPopulation:
     def episode_rewards(self, episodes: int, rewards: str, seed: int | None = None) -> list[np.ndarray]:
         return ray.get([a.episode_rewards.remote(episodes, rewards, seed) for a in self.handles])
 
+    def ends_on_food(self, episodes: int, seed: int) -> list[np.ndarray]:
+        return ray.get([a.ends_on_food.remote(episodes, seed) for a in self.handles])
+
     def weights_finite(self) -> list[bool]:
         return ray.get([a.weights_finite.remote() for a in self.handles])
 

@@ -26,6 +26,7 @@ import numpy as np
 
 from edpc_ray.config import RunConfig
 from edpc_ray.evolution import NonFiniteError, breed, choose_output, fitness
+from edpc_ray.individual import EVAL_BATCH, IDLE_ON_FOOD
 from edpc_ray.population import Origin, Population
 from edpc_ray.seeding import derive_seed, numpy_rng
 from edpc_ray.storage import Storage
@@ -253,6 +254,7 @@ class Controller:
                 f"its last finished stage ({finished_number}) stays checkpointed"
             )
         fits = np.array([fitness(r) for r in rewards])
+        idle = self._idle_agents(stage_index - 1)
         lineage, record = breed(
             fits, rewards, method=ev.parent_selection, mutate=ev.mutation, mutation_prob=ev.mutation_prob,
             alpha=ev.selection_alpha, top_n=ev.top_n, form=ev.selection_form,
@@ -261,13 +263,25 @@ class Controller:
         if self.log:
             self.log.breed(stage_index, rewards, fits, record)
         for k, (f, r) in enumerate(zip(fits, rewards, strict=True)):
-            self.say(f"stage {finished_number}: validation ind {k}: fitness {f:.2f}  agents {np.round(r, 2).tolist()}")
+            self.say(f"stage {finished_number}: validation ind {k}: fitness {f:.2f}  agents {np.round(r, 2).tolist()}"
+                     + (f"  idle agents {idle[k]}" if idle[k] else ""))  # fmt: skip
         self.say(f"stage {stage_index + 1}: lineage " + "; ".join(
             f"child {k} <- " + " ".join(f"{o.parent}.{o.agent}" for o in child) for k, child in enumerate(lineage)
         ))  # fmt: skip
         origins: list[list[Origin]] = [[(o.parent, o.agent) for o in child] for child in lineage]
         self.population.start_stage(stage_index, self.stages[stage_index][0], seeds, origins)
         return record.to_dict(), [r.tolist() for r in rewards]
+
+    def _idle_agents(self, stage_index: int, excluded: tuple[int, ...] = ()) -> list[list[int]]:
+        """Which agents of each individual are idle at the end of stage ``stage_index`` (``Individual.ends_on_food``
+        below ``IDLE_ON_FOOD``, on noise-free games of their own seed; a diagnostic: it decides nothing, draws from
+        no individual's streams), logged as ``validate/N<n>/ind<k>/idle_agents``. ``excluded`` individuals (non-finite
+        weights) get none: their count would mean nothing."""
+        shares = self.population.ends_on_food(EVAL_BATCH, derive_seed(self.config.seed, "on_food", stage_index))
+        idle = [[] if k in excluded else np.flatnonzero(s < IDLE_ON_FOOD).tolist() for k, s in enumerate(shares)]
+        if self.log:
+            self.log.idle_agents(stage_index, {k: len(agents) for k, agents in enumerate(idle) if k not in excluded})
+        return idle
 
     def _final_test(self) -> RunSummary:
         """Algorithm 1 lines 17-19, without selection bias: choose the set on validation episodes, then report
@@ -292,6 +306,7 @@ class Controller:
         if not np.isfinite(means[best]):
             raise NonFiniteError(f"the chosen individual {best} has a non-finite test reward {means[best]}")
         best_agents = pop.all_agent_weights(best)
+        idle = self._idle_agents(len(self.stages) - 1, tuple(choice.excluded))
         fraction = (means[best] - random) / (scripted - random) if scripted != random else float("nan")
         stages = self.record.stages
         summary = RunSummary(
@@ -309,6 +324,10 @@ class Controller:
             summary = summary.replace(weights_artifact=self.log.final(summary.to_dict(), best_agents))
         if choice.excluded:
             self.say(f"excluded (non-finite rewards or weights): individuals {list(choice.excluded)}")
+        if any(idle):
+            which = "  ".join(f"ind {k} {agents}" for k, agents in enumerate(idle) if agents)
+            self.say(f"idle agents (ending < {IDLE_ON_FOOD:.0%} of {EVAL_BATCH} games on a food, played by the "
+                     f"mode): {which}")  # fmt: skip
         self.say(f"chosen on {ev.validation_episodes} {ev.validation_rewards} validation episodes: ind {best}; "
                  f"test ({ev.test_episodes} noise-free episodes, other seeds): " + "  ".join(
                      f"ind {i} {m:.2f}" for i, m in enumerate(means)) +

@@ -8,14 +8,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from torch import Tensor
 
 from edpc_ray.config import IndividualConfig, LearnerConfig
-from edpc_ray.envs.food_collection import EntityObs, FoodCollection, GameConfig, GameState
+from edpc_ray.envs.food_collection import OCCUPANCY_DIST, EntityObs, FoodCollection, GameConfig, GameState, reward_terms
 from edpc_ray.learner import AgentSetLearner, actor_due, lr_scale
 from edpc_ray.nets import epsilon_actions
 from edpc_ray.policies import claimed_food_actions, nearest_food_actions, scripted_actions, uniform_actions
@@ -26,6 +26,15 @@ from edpc_ray.seeding import derive_seed, torch_generator
 AgentWeights = dict[str, Tensor]  # one agent's networks and targets, CPU tensors keyed "role/param"
 POLICIES = ("learned", "mode", "scripted", "random", "nearest", "claimed")  # mode: learned, argmax; edpc_ray.policies
 EVAL_BATCH = 256  # games per validation round
+IDLE_ON_FOOD = 0.1  # an agent that ends fewer than this share of games on a food is idle (``ends_on_food``)
+
+
+class Played(NamedTuple):
+    """Episodes of one policy (``Individual.play``), each agent's, shape (episodes, N)."""
+
+    reward: np.ndarray  # summed received (noisy) reward
+    true_reward: np.ndarray  # summed noise-free reward
+    on_food: np.ndarray  # bool: within the occupancy distance of a food at the episode's end
 
 
 @dataclass(frozen=True)
@@ -186,6 +195,18 @@ class Individual:
         """Each agent's reward in each of ``episodes`` fresh episodes, shape (episodes, N) (see ``validate``)."""
         if rewards not in ("noisy", "true"):
             raise ValueError(f"rewards must be 'noisy' or 'true', got {rewards!r}")
+        played = self.play(episodes, policy, seed)
+        return played.reward if rewards == "noisy" else played.true_reward
+
+    def ends_on_food(self, episodes: int = EVAL_BATCH, policy: str = "mode", seed: int | None = None) -> np.ndarray:
+        """Each agent's share of ``episodes`` fresh games that it ends on a food, shape (N,). Played by the policy's
+        mode (default), an agent below ``IDLE_ON_FOOD`` is idle: the failure of the runs that stall (README,
+        "What a stalled seed does")."""
+        return self.play(episodes, policy, seed).on_food.mean(0)
+
+    def play(self, episodes: int, policy: str = "learned", seed: int | None = None) -> Played:
+        """``episodes`` fresh episodes of ``policy`` (one of ``POLICIES``) in rounds of up to ``EVAL_BATCH`` games on
+        seed ``seed`` (None: the next of this individual's own validation seeds, so training is not perturbed)."""
         if policy not in POLICIES:
             raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
         if episodes < 1:
@@ -195,14 +216,15 @@ class Individual:
             self._validations += 1
         games = FoodCollection(self.game, min(episodes, EVAL_BATCH), seed=seed, device=self.device, check=False)
         act = self._policy(policy, torch_generator(derive_seed(seed, "policy"), self.device))
-        rows: list[Tensor] = []
+        rows: list[tuple[Tensor, Tensor, Tensor]] = []
         done = 0
         while done < episodes:
             episode = Episode(games, act, dtype=torch.float64).play()
             take = min(games.batch_size, episodes - done)
-            rows.append((episode.reward if rewards == "noisy" else episode.true_reward)[:take])
+            on_food = reward_terms(games.state.agent_pos, games.state.food_pos).nearest_food < OCCUPANCY_DIST
+            rows.append((episode.reward[:take], episode.true_reward[:take], on_food[:take]))
             done += take
-        return torch.cat(rows).cpu().numpy()
+        return Played(*(torch.cat(column).cpu().numpy() for column in zip(*rows, strict=True)))
 
     def _policy(self, policy: str, rng: torch.Generator) -> Policy:
         """The actions of ``policy`` (one of ``POLICIES``), drawing from ``rng``."""

@@ -63,6 +63,11 @@ class Population(Protocol):
         """Each agent's reward in each episode, shape (episodes, N), per individual (learned policies)."""
         ...
 
+    def ends_on_food(self, episodes: int, seed: int) -> list[np.ndarray]:
+        """Each agent's share of ``episodes`` noise-free games (seed ``seed``) that it ends on a food, its policy
+        played by its mode, shape (N,), per individual (``Individual.ends_on_food``: below ``IDLE_ON_FOOD``, idle)."""
+        ...
+
     def weights_finite(self) -> list[bool]: ...
 
     def all_agent_weights(self, k: int) -> list[NumpyAgent]:
@@ -163,6 +168,9 @@ class Member:
     ) -> np.ndarray:
         return self.individual.episode_rewards(episodes, rewards=rewards, policy=policy, seed=seed)
 
+    def ends_on_food(self, episodes: int, seed: int) -> np.ndarray:
+        return self.individual.ends_on_food(episodes, "mode", seed)
+
     def weights_finite(self) -> bool:
         return self.individual.weights_finite()
 
@@ -220,6 +228,9 @@ class LocalPopulation:
 
     def episode_rewards(self, episodes: int, rewards: str, seed: int | None = None) -> list[np.ndarray]:
         return [m.episode_rewards(episodes, rewards, seed) for m in self.members]
+
+    def ends_on_food(self, episodes: int, seed: int) -> list[np.ndarray]:
+        return [m.ends_on_food(episodes, seed) for m in self.members]
 
     def weights_finite(self) -> list[bool]:
         return [m.weights_finite() for m in self.members]

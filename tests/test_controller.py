@@ -92,6 +92,25 @@ def test_lineage_ships_the_parents_agents_and_the_record_keeps_its_layout(whole)
     assert math.isfinite(best) and summary.reference["scripted"] > summary.reference["random"]
 
 
+def test_idle_agents_are_the_agents_ending_few_games_on_a_food_and_decide_nothing(whole, monkeypatch):
+    """The diagnostic plays each individual's mode on noise-free games of its own seed: recomputing it gives the same
+    agents, it moves no individual's validation stream, and an agent below IDLE_ON_FOOD is listed."""
+    from edpc_ray.individual import EVAL_BATCH, IDLE_ON_FOOD, Individual
+    from edpc_ray.seeding import derive_seed
+
+    controller, _, _ = whole
+    individuals = [m.individual for m in controller.population.members]
+    counters = [ind._validations for ind in individuals]
+    seed = derive_seed(controller.config.seed, "on_food", 1)
+    shares = [ind.ends_on_food(EVAL_BATCH, "mode", seed) for ind in individuals]
+    assert controller._idle_agents(1) == [[i for i, s in enumerate(share) if s < IDLE_ON_FOOD] for share in shares]
+    assert [ind._validations for ind in individuals] == counters
+    real = Individual.ends_on_food
+    monkeypatch.setattr(Individual, "ends_on_food", lambda self, *a: real(self, *a) * [1, 0, 1, 1, 1, 1])
+    assert all(1 in agents for agents in controller._idle_agents(1))  # agent 1 "never on a food": idle
+    assert controller._idle_agents(1, excluded=(0,))[0] == []  # an excluded individual's count means nothing
+
+
 def test_the_same_seed_makes_the_same_decisions(whole, tmp_path):
     again = _controller(tmp_path / "again", "seed=0")[0].run()
     other = _controller(tmp_path / "other", "seed=1")[0].run()

@@ -297,9 +297,10 @@ def test_mode_validation_is_the_mode_score_and_the_share_of_games_an_agent_ends_
         games.reset()  # what each round's episode starts from (as validation's games do)
         start = games.state
         starts.append((torch.cdist(start.agent_pos, start.food_pos) < OCCUPANCY_DIST).any(-1)[: episodes - done])
-    expected = torch.cat(starts).float().mean(0)
+    expected = torch.cat(starts).float().mean(0).numpy()
     score, share = mode_validation(ind, episodes)
-    assert share.shape == (3,) and float((share - expected).abs().max()) <= 3 / 4000 and float(share.min()) > 0
+    assert share.shape == (3,) and float(abs(share - expected).max()) <= 3 / 4000 and float(share.min()) > 0
+    assert (ind.ends_on_food(episodes, seed=VALIDATION_SEED) == share).all()
     assert score == float(ind.validate(episodes, rewards="true", policy="mode", seed=VALIDATION_SEED).mean())
 
 

@@ -64,6 +64,9 @@ def test_two_stage_run_ships_agents_bit_identical_and_logs_to_mlflow(ray_local, 
     assert [m.step for m in history] == [16, 32, 48, 64]  # one point per round of 16 games
     assert "evolution/N6/mutations" in run.data.metrics
     assert "validate/N3/ind2/agent2" in run.data.metrics
+    for n, k in ((3, 0), (3, 2), (6, 0), (6, 2)):  # idle agents at both stages' ends, one point each
+        idle = client.get_metric_history(run.info.run_id, f"validate/N{n}/ind{k}/idle_agents")
+        assert [m.step for m in idle] == [0] and idle[0].value in range(n + 1)
     folders = ("", "model", "evolution", "plots")
     paths = {a.path for folder in folders for a in client.list_artifacts(run.info.run_id, folder)}
     assert {"config.json", "summary.json", "model/best_agents.safetensors", "evolution/lineage_N6.json",

@@ -31,13 +31,13 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from edpc_ray.bench import machine_header
 from edpc_ray.config import IndividualConfig, LearnerConfig
-from edpc_ray.envs.food_collection import OCCUPANCY_DIST, FoodCollection, GameConfig
-from edpc_ray.individual import EVAL_BATCH, Individual
-from edpc_ray.rollout import Episode
+from edpc_ray.envs.food_collection import FoodCollection, GameConfig
+from edpc_ray.individual import IDLE_ON_FOOD, Individual
 
 DEFAULT_AGENTS, DEFAULT_SIGMAS = (3, 6), (0.0, 3.0)
 DEFAULT_UPDATES = {3: 8000, 6: 6000}  # per N; ~2x the updates to the best seen with the test settings (N = 3)
@@ -45,25 +45,15 @@ THRESHOLDS = (0.5, 0.8)
 FINAL_CHECKS = 3  # the final fraction is the mean of the last this many validations
 VALIDATION_SEED = 12345  # the fixed noise-free games every validation plays
 DEAD_ACTION_P = 0.01  # an (agent, action) pair below this mean probability counts as dead
-IDLE_ON_FOOD = 0.1  # an agent that ends fewer than this share of the validation games on a food is idle
 TARGETS = {3: 0.8, 6: 0.7}  # issue 9: best fraction, with final >= 95 % of best
 
 
-def mode_validation(ind: Individual, episodes: int) -> tuple[float, torch.Tensor]:
+def mode_validation(ind: Individual, episodes: int) -> tuple[float, np.ndarray]:
     """The policy played by its mode on the fixed validation games: its score (mean per-agent true episode reward,
     as ``ind.validate(episodes, "true", "mode", VALIDATION_SEED)`` computes it) and each agent's share of the games
-    that it ends on a food (within the occupancy distance), [N]: one rollout for both."""
-    games = FoodCollection(ind.game, min(episodes, EVAL_BATCH), seed=VALIDATION_SEED, device=ind.device, check=False)
-    rewards, on_food, done = [], [], 0
-    while done < episodes:
-        episode = Episode(games, lambda obs, state: ind.learner.mode_actions(obs), dtype=torch.float64).play()
-        take = min(games.batch_size, episodes - done)
-        rewards.append(episode.true_reward[:take])
-        dist = torch.cdist(games.state.agent_pos, games.state.food_pos)[:take]  # [take, N, L]
-        on_food.append((dist < OCCUPANCY_DIST).any(-1))
-        done += take
-    score = float(torch.cat(rewards).cpu().numpy().mean(0).mean())  # validate's order of summation
-    return score, torch.cat(on_food).float().mean(0)
+    that it ends on a food, (N,) (``Individual.ends_on_food``): one rollout for both."""
+    played = ind.play(episodes, "mode", VALIDATION_SEED)
+    return float(played.true_reward.mean(0).mean()), played.on_food.mean(0)
 
 
 def fraction_of(score: float, random: float, scripted: float) -> float:

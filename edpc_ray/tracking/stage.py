@@ -110,6 +110,11 @@ class StageLogger:
         self._log(metrics)
         self._json(d, f"lineage_N{children}.json", "evolution")
 
+    def idle_agents(self, stage: int, counts: dict[int, int]) -> None:
+        """How many agents of individual k are idle at the end of stage ``stage`` (``Controller._idle_agents``)."""
+        n = self.stage_agents[stage]
+        self._log([(f"validate/N{n}/ind{k}/idle_agents", count, 0) for k, count in counts.items()])
+
     def _json(self, obj: Any, name: str, folder: str) -> None:
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / name
