@@ -6,6 +6,7 @@ import pytest
 
 from edpc_ray.bench.project import Rates, format_projection, project, resolve_config, share
 from edpc_ray.config import load_config
+from edpc_ray.individual import EVAL_BATCH
 
 
 def _paper(*overrides: str):
@@ -20,8 +21,9 @@ def test_projection_adds_stages_shares_cores_and_counts_validation_and_test():
     assert costs[0].individual_s == pytest.approx(3125 * 3.0)  # 100,000 / 32 rounds of 3 s
     assert costs[0].train_s == pytest.approx(1.5 * costs[0].individual_s)  # K = 3 individuals on 2 cores
     assert costs[0].updates == 25_000
-    assert costs[0].validation_s == pytest.approx(25 * 0.001 * 1.5)  # T_m = 25 at the stage's end
-    assert costs[-1].validation_s == pytest.approx((10_000 + 25) * 0.001 * 1.5)  # and the final test T_o = 1e4
+    # T_m = 25 at the stage's end, and one EVAL_BATCH of mode games counting idle agents
+    assert costs[0].validation_s == pytest.approx((25 + EVAL_BATCH) * 0.001 * 1.5)
+    assert costs[-1].validation_s == pytest.approx((10_000 + 25 + EVAL_BATCH) * 0.001 * 1.5)  # + the test, T_o = 1e4
     assert share(config, cores=16) == 1.0  # more cores than individuals: no sharing
     text = format_projection(config, costs, rates, cores=2)
     assert "total projected wall time" in text and "NOT met" in text

@@ -4,7 +4,8 @@ For each stage size N of the config, one ``Individual`` with the config's learne
 thread each, as the actors run) trains a few timed rounds after its warm-up, and plays a batch of noise-free
 evaluation episodes; from those rates the projection adds up, per stage, the individuals' training (K of them
 sharing the cores given: ``max(1, K * threads / cores)`` times one individual's time), the stage-end validation
-(T_m episodes each) and the final test (T_o episodes each). Warm-up rounds are counted at the training rate with
+(T_m episodes each, and the idle-agent count's ``EVAL_BATCH`` mode episodes each) and the final test (T_o episodes
+each). Warm-up rounds are counted at the training rate with
 updates (a slight overestimate); Ray start-up and checkpoint writes are left out (seconds).
 """
 
@@ -16,6 +17,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from edpc_ray.config import RunConfig, load_config
+from edpc_ray.individual import EVAL_BATCH
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
@@ -36,7 +38,7 @@ class StageCost(NamedTuple):
     updates: int  # per individual
     individual_s: float  # one individual's training seconds
     train_s: float  # the stage's training wall time with K individuals on the cores
-    validation_s: float  # stage-end validation (T_m episodes per individual), or the final test for the last
+    validation_s: float  # stage-end validation (T_m + EVAL_BATCH episodes per individual), + the final test at the last
 
 
 def resolve_config(name: str) -> Path:
@@ -68,8 +70,9 @@ def project(config: RunConfig, rates: dict[int, Rates], cores: int) -> list[Stag
         rounds = math.ceil(episodes / b)
         individual_s = rounds * r.round_s
         last = s == len(stages) - 1
-        eval_episodes = c.evolution.test_episodes + c.evolution.validation_episodes if last else (
-            c.evolution.validation_episodes)  # fmt: skip
+        # every stage's end: T_m validation episodes and the idle-agent count's mode rollout (one EVAL_BATCH);
+        # the last stage's end also chooses on T_m episodes and tests on T_o
+        eval_episodes = EVAL_BATCH + c.evolution.validation_episodes + (c.evolution.test_episodes if last else 0)
         out.append(StageCost(
             s + 1, n, rounds * b, round(rounds * b * r.updates_per_episode), individual_s, individual_s * factor,
             eval_episodes * r.eval_s_per_episode * factor,
