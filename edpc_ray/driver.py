@@ -24,7 +24,7 @@ from edpc_ray.actors import EDPCController, individual_cpus
 from edpc_ray.config import ConfigError, RunConfig
 from edpc_ray.controller import RECORD, RunSummary
 from edpc_ray.replay import check_memory, replay_nbytes
-from edpc_ray.results import check_record_matches, existing_record, write_record
+from edpc_ray.results import check_record_matches, existing_record, git_commit, write_record
 from edpc_ray.storage import Storage, StorageError
 from edpc_ray.tracking import (
     check_tracking_server,
@@ -259,6 +259,7 @@ def run_training(
     before training (a Tune trial watches the checkpoints there).
     """
     tracking_uri = resolve_tracking_uri(config.tracking_uri)
+    commit = git_commit()  # the code this run's processes import; its record names it
     storage, record = check_storage(config, resume, tracking_uri)
     check_resources(config)
     if record is not None:
@@ -287,12 +288,14 @@ def run_training(
         end_run(tracking_uri, run_id, "FAILED", err)
         raise
     end_run(tracking_uri, run_id, "FINISHED")
-    return record_result(config, summary.replace(run_id=run_id, tracking_uri=tracking_uri, run_dir=storage.uri))
+    summary = summary.replace(run_id=run_id, tracking_uri=tracking_uri, run_dir=storage.uri)
+    return record_result(config, summary, commit)
 
 
-def record_result(config: RunConfig, summary: RunSummary) -> RunSummary:
-    """After a successful run: its results record (``results_dir``; off when empty), named in the summary."""
-    path = write_record(config, summary.to_dict())
+def record_result(config: RunConfig, summary: RunSummary, commit: dict[str, Any] | None = None) -> RunSummary:
+    """After a successful run: its results record (``results_dir``; off when empty), named in the summary;
+    ``commit`` is ``git_commit()`` at the run's start."""
+    path = write_record(config, summary.to_dict(), commit)
     if path is None:
         return summary
     print(f"[edpc] results record: {path}", flush=True)

@@ -194,12 +194,22 @@ def write_json_atomic(path: Path, data: dict[str, Any]) -> Path:
     return path
 
 
-def write_record(config: RunConfig, summary: dict[str, Any]) -> Path | None:
-    """Write the run's record (driver side, after a successful run); None when ``results_dir`` is off."""
+def run_commit(start: dict[str, Any] | None, end: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The commit a run's record names: the checkout's when the run started (its processes imported that code);
+    marked dirty, with the later commit as ``end_sha``, when the checkout changed while it ran."""
+    if start is None or end is None or start == end:
+        return start
+    return {**start, "dirty": True, "end_sha": end["sha"]}
+
+
+def write_record(config: RunConfig, summary: dict[str, Any], commit: dict[str, Any] | None = None) -> Path | None:
+    """Write the run's record (driver side, after a successful run); None when ``results_dir`` is off.
+    ``commit``: ``git_commit()`` at the run's start (default: now)."""
     path = record_path(config)
     if path is None:
         return None
-    return write_json_atomic(path, build_record(config, summary, git_commit()))
+    now = git_commit()
+    return write_json_atomic(path, build_record(config, summary, run_commit(commit or now, now)))
 
 
 def load_records(folder: str | Path) -> list[dict[str, Any]]:

@@ -312,3 +312,14 @@ def test_sweep_trials_write_records_to_a_resolved_path_then_skip(ray_local, tmp_
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name("sweeprec").experiment_id])
     assert sorted(r.data.tags.get("sweep_parent", "child") for r in runs) == ["child", "child", "true"]  # one sweep
+
+
+def test_a_record_names_the_commit_its_run_started_on():
+    """The run's processes import the code at its start: a checkout changed while it ran is named, not hidden."""
+    from edpc_ray.results import run_commit
+
+    start, later = {"sha": "a" * 40, "dirty": False}, {"sha": "b" * 40, "dirty": False}
+    assert run_commit(start, start) == start
+    assert run_commit(start, later) == {"sha": "a" * 40, "dirty": True, "end_sha": "b" * 40}
+    assert run_commit(start, {**start, "dirty": True}) == {"sha": "a" * 40, "dirty": True, "end_sha": "a" * 40}
+    assert run_commit(None, later) is None and run_commit(start, None) == start
