@@ -297,7 +297,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 TRAIN_EXAMPLES = """examples:
-  python -m edpc_ray.main train                                    # configs/quickstart.yaml, a few minutes
+  python -m edpc_ray.main train                                    # configs/quickstart.yaml, ~15 min on 2 cores
   python -m edpc_ray.main train --config configs/smoke.yaml        # seconds per stage
   python -m edpc_ray.main train --config configs/paper.yaml --set env.noise_rate=3 --set seed=1
   python -m edpc_ray.main train --config configs/maddpg.yaml --set individual.device=cuda

@@ -17,11 +17,12 @@ from edpc_ray.learner import lr_scale
 from edpc_ray.policies import claimed_food_actions, nearest_food_actions, scripted_actions
 
 TIMING_FIELDS = {"wall_s", "env_steps_per_s", "updates_per_s"}
-# Small and fast; gamma, the linear entity keys and the learning rates as they were when the pinned numbers below
-# were recorded (the defaults changed since: config/schema.py LearnerConfig).
+# Small and fast; gamma, the linear entity keys, the learning rates and MADDPG's actor and critic target as they
+# were when the pinned numbers below were recorded (the defaults changed since: config/schema.py LearnerConfig).
 SMALL = {
     "hidden": 16, "batch_size": 64, "warmup_transitions": 256, "update_every": 50, "replay_capacity": 20_000,
     "gamma": 0.95, "food_relations": False, "entity_embed": 0, "lr_actor": 1e-3, "lr_nature": 1e-3,
+    "actor_gradient": "gumbel", "bootstrap": "policy",
 }  # fmt: skip
 
 

@@ -38,10 +38,15 @@ N_AGENTS, N_FOODS, SAMPLES = 3, 3, 32
 CriticStep = Callable[[Batch, torch.Tensor], tuple[float, float]]
 
 
+MADDPG_UPDATE = {"actor_gradient": "gumbel", "bootstrap": "policy", "gamma": 0.95, "food_relations": False,
+                 "entity_embed": 0}  # fmt: skip
+
+
 def _learner(**overrides: object) -> AgentSetLearner:
     # fp32 unless a test asks: the exact-math checks compare against fp32 references (dtype="auto" is bf16 on
-    # CPUs with avx512_bf16/AMX)
-    config = LearnerConfig(**{"hidden": 16, "batch_size": SAMPLES, "dtype": "float32", **overrides})
+    # CPUs with avx512_bf16/AMX); MADDPG's update (the defaults these tests were written for) unless a test asks
+    # for the greedy setting's parts, which have tests of their own below
+    config = LearnerConfig(**{**MADDPG_UPDATE, "hidden": 16, "batch_size": SAMPLES, "dtype": "float32", **overrides})
     return AgentSetLearner(config, N_AGENTS, N_FOODS, torch.Generator().manual_seed(1), torch.device("cpu"),
                            init_generator=torch.Generator().manual_seed(0))  # fmt: skip
 
@@ -638,7 +643,7 @@ def test_bench_learn_decays_over_the_second_half_of_the_budget_unless_set() -> N
 def test_entity_embedding_can_be_the_policys_alone() -> None:
     """``entity_embed_critic=false``: the policy embeds entities, the critic and the nature actor keep linear keys
     (their O x M x N tokens are where an embedding costs); the agent dicts carry exactly those weights."""
-    both = _learner(food_relations=True, entity_embed=8)
+    both = _learner(food_relations=True, entity_embed=8, entity_embed_critic=True)
     policy_only = _learner(food_relations=True, entity_embed=8, entity_embed_critic=False)
     for learner, critic_embeds in ((both, True), (policy_only, False)):
         assert learner.policy.encoder.food_attention.embed is not None

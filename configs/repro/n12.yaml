@@ -32,3 +32,6 @@ learner:
   gamma: 0.95
   food_relations: false
   entity_embed: 0
+  # MADDPG's actor and critic target (the defaults until 2026-12-19)
+  actor_gradient: gumbel
+  bootstrap: policy

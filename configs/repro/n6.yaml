@@ -7,8 +7,9 @@
 # - stages 3 -> 6 instead of 3 -> 6 -> 12: the paper reads its N = 6 row off a 6-agent system; we train that
 #   system as its own run (the issue: "N = 6 rows come from 3 -> 6 runs").
 # - stage_episodes: [12800, 3200] per individual, not the paper's [1e5, 5e4]: ~3,200 updates at N = 3 (past the
-#   learner's takeoff at ~1,500) and ~800 at N = 6; sized from the bare `train` (configs/quickstart.yaml, the same
-#   stage 1 and half this stage 2: 5 min 13 s for K = 3 on 2 cores, 2026-12-16, Xeon with AVX-512 + AMX), so that
+#   learner's takeoff at ~1,500) and ~800 at N = 6; sized from the bare `train` as it was then (configs/
+#   quickstart.yaml had the same stage 1 and half this stage 2: 5 min 13 s for K = 3 on 2 cores, 2026-12-16, Xeon
+#   with AVX-512 + AMX), so that
 #   one sigma (4 algorithms x 3 seeds) takes about an hour on 2 cores. The baselines train 16,000 episodes at N = 6.
 # - learner: the learning test's settings (tests/test_learning.py: hidden 32, batch 256, 2,048-transition
 #   warm-up, lr actor 3e-3 / nature 1e-2), which learn within this budget; the paper does not give them. They are
@@ -37,3 +38,6 @@ learner:
   gamma: 0.95
   food_relations: false
   entity_embed: 0
+  # MADDPG's actor and critic target (the defaults until 2026-12-19)
+  actor_gradient: gumbel
+  bootstrap: policy

@@ -80,22 +80,19 @@ class _Section(BaseModel):
 
 class LearnerConfig(_Section):
     """RA-MADDPG and its variants (paper section III). The paper gives no learner hyperparameters; the defaults are
-    the public MADDPG/EPC/R-MADDPG code's except where ``python -m edpc_ray.bench learn`` measured as good at less
-    cost (README, "Learning"): hidden 32 and batch 256 (not 64 and 1024: the same scores at a quarter of the
-    cost), lr actor 3e-3 and nature 1e-2, a 2,048-transition warm-up. ``food_relations`` + ``entity_embed=16``
-    score higher at N = 3 on most seeds but cost 1.8x (N = 3) to 4x (N = 12) per update; with
-    ``entity_embed_critic=false`` (the policy's embedding alone) a whole paper run costs ~1.25x the defaults'. With
-    either, ``logit_penalty=0.01`` delays the policy's early saturation (README, "Dead actions"); neither is the
-    default: no setting beat the defaults on every seed, and they take off about twice as late. ``entropy_bonus``,
-    ``entropy_target``, ``actor_warmup`` and ``actor_delay`` are measured options (README, "An entropy bonus"):
-    none of them lifted the mean over seeds, and nor did ``actor_gradient="expected"`` or ``n_step`` (README, "An
-    exact actor gradient and n-step returns"). ``bootstrap="greedy"`` with the policy's embedding and relations
-    gave the best N = 3 mean so far (README, "A best-response critic target") at 1.28x (N = 3) to 1.56x (N = 6) the
-    cost per update; ``actor_gradient="greedy"`` keeps the policy from saturating at less cost but scored below
-    it over six seeds, sampled (README, "A greedy actor, sigma = 0, and the deterministic score").
-    ``exploration_epsilon`` (0.74 +- 0.03 over six seeds with the greedy actor, no better than without) left the
-    seed that stalls at 0.64; its failure is one agent that never learns (README, "What a stalled seed
-    does"), which EDPC's reward-guided mutation repairs."""
+    the public MADDPG/EPC/R-MADDPG code's except where ``python -m edpc_ray.bench learn`` and EDPC runs measured
+    better (README, "Learning"): hidden 32 and batch 256 (not 64 and 1024: the same scores at a quarter of the
+    cost), lr actor 3e-3 and nature 1e-2, a 2,048-transition warm-up, and (since 2026-12-19) the greedy setting:
+    ``food_relations`` with an entity embedding in the policy alone (``entity_embed=16``,
+    ``entity_embed_critic=false``), gamma 0.9, a best-response critic target (``bootstrap="greedy"``) and the greedy
+    actor (``actor_gradient="greedy"``). Over six seeds at N = 3, sigma = 3 it scores 0.72-0.76 of the way from
+    random to scripted against the MADDPG-style update's 0.59, and an EDPC run on it reached 0.72 at N = 6 against
+    0.62 (README, "An EDPC run on the greedy setting"); it takes off later (~3,000 updates to half way, against
+    ~2,200). ``bootstrap="policy"`` with ``actor_gradient="gumbel"`` (and ``gamma=0.95``, no relations or
+    embedding) is MADDPG's own update. ``entropy_bonus``, ``entropy_target``, ``actor_warmup``, ``actor_delay``,
+    ``exploration_epsilon``, ``actor_gradient="expected"`` and ``n_step`` are measured options that did not lift
+    the mean over seeds (README, "Learning"). About one seed in six ends with one agent that never learns (README,
+    "What a stalled seed does"), which EDPC's reward-guided mutation repairs."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
@@ -105,7 +102,7 @@ class LearnerConfig(_Section):
     lr_actor: float = Field(3e-3, gt=0)
     lr_critic: float = Field(1e-2, gt=0)
     lr_nature: float = Field(1e-2, gt=0)
-    gamma: float = Field(0.95, ge=0, le=1)
+    gamma: float = Field(0.9, ge=0, le=1)
     tau: float = Field(0.01, ge=0, le=1, description="Polyak rate of the target networks")
     batch_size: Int = Field(256, gt=0)
     update_every: Int = Field(
@@ -137,14 +134,14 @@ class LearnerConfig(_Section):
         "(the nature actor's for r_maddpg/ra_maddpg), then gamma^n Q'; shorter at an episode's end (1: MADDPG)",
     )  # fmt: skip
     actor_gradient: ActorGradient = Field(
-        "gumbel",
+        "greedy",
         description="gumbel: ascend Q at a Gumbel-softmax sample of the own action (MADDPG) | expected: ascend "
         "sum_a pi(a|o) Q(.., e_a, ..), the exact expectation over the 5 one-hot own actions (no sampling noise) | "
         "greedy: descend the cross-entropy -log pi(a*|o) to the one-hot action a* of the highest Q(.., e_a, ..) "
         "(greedy policy improvement; its gradient does not vanish when the softmax saturates)",
     )
     bootstrap: Bootstrap = Field(
-        "policy",
+        "greedy",
         description="the own next action in the critic target: policy: pi'_i(o'_i), Q of following the policy "
         "(MADDPG) | greedy: the best of the 5 one-hot actions under Q'_i (a best response to the others' pi', "
         "Q-learning's max) | double: that action picked by the online Q_i, valued by Q'_i (double Q-learning)",
@@ -173,13 +170,13 @@ class LearnerConfig(_Section):
         "auto", description="auto (bf16 where native: CUDA, avx512_bf16 or AMX; else fp32) | float32 | bfloat16"
     )
     food_relations: bool = Field(
-        False, description="attention: each food also carries the nearest other agent's distance to it"
+        True, description="attention: each food also carries the nearest other agent's distance to it"
     )
     entity_embed: Int = Field(
-        0, ge=0, description="attention: width of the per-entity embedding keys/values come from (0: linear keys)"
+        16, ge=0, description="attention: width of the per-entity embedding keys/values come from (0: linear keys)"
     )
     entity_embed_critic: bool = Field(
-        True,
+        False,
         description="attention: the critic and nature actor embed entities too (false: only the policy; the "
         "critic's O x M x N tokens make its embedding the costly one)",
     )
