@@ -49,6 +49,14 @@ def existing_record(config: RunConfig) -> Path | None:
 
 
 SCIENCE_SECTIONS = ("algorithm", "seed", "env", "learner", "evolution", "curriculum")  # what changes the result
+# What a run made before a field existed ran as, where the field's default has changed since (the first default of
+# a new field is the behaviour from before it; a later change of default goes here, so old records keep matching
+# the configs that pin the old behaviour and stop matching the ones that do not).
+BEFORE_FIELD = {
+    "learner.actor_gradient": "gumbel",  # MADDPG's actor; "greedy" is the default since 2026-12-19
+    "learner.bootstrap": "policy",  # MADDPG's critic target; "greedy" since 2026-12-19
+    "learner.entity_embed_critic": True,  # every network embedded entities; False since 2026-12-19
+}
 
 
 def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
@@ -61,9 +69,9 @@ def config_differences(config: RunConfig, record: dict[str, Any]) -> list[str]:
     """Dotted fields (of those that change a result) where ``config`` and the record's config differ."""
     ours = _flat({k: v for k, v in config.to_dict().items() if k in SCIENCE_SECTIONS})
     theirs = _flat({k: v for k, v in record.get("config", {}).items() if k in SCIENCE_SECTIONS})
-    # a field added to the code after the record was made ran as its default then (so a new field's default must
-    # be the behaviour from before it existed, and stay so): a config that leaves it at the default matches
-    defaults = _flat({k: v for k, v in type(config)().to_dict().items() if k in SCIENCE_SECTIONS})
+    # a field added to the code after the record was made ran as the behaviour from before it existed: its first
+    # default, or BEFORE_FIELD's value where that default has changed since
+    defaults = {**_flat({k: v for k, v in type(config)().to_dict().items() if k in SCIENCE_SECTIONS}), **BEFORE_FIELD}
     theirs = {**{k: v for k, v in defaults.items() if k not in theirs and k in ours}, **theirs}
     return sorted(k for k in ours.keys() | theirs.keys() if ours.get(k) != theirs.get(k))
 

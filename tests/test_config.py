@@ -17,7 +17,7 @@ from edpc_ray.config import (
     load_config,
     without_preset,
 )
-from edpc_ray.results import check_record_matches
+from edpc_ray.results import BEFORE_FIELD, check_record_matches
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
@@ -158,11 +158,18 @@ def test_repro_record_config_still_matches():
     ours = {k: v for k, v in json.loads(json.dumps(c.to_dict())).items() if k not in paths}
     ours["individual"]["num_cpus"] = stored["individual"]["num_cpus"]  # set by the sweep per trial (its CPU share)
     defaults = json.loads(json.dumps(type(c)().to_dict()))
-    for section, fields in ours.items():  # fields added since the records were made: at their defaults
+    for section, fields in ours.items():  # fields added since the records were made: as the code ran before them
         if isinstance(fields, dict):
             for key in set(fields) - set(stored[section]):
-                assert fields.pop(key) == defaults[section][key], f"{section}.{key}"
+                before = BEFORE_FIELD.get(f"{section}.{key}", defaults[section][key])
+                assert fields.pop(key) == before, f"{section}.{key}"
     assert ours == {k: v for k, v in stored.items() if k not in paths}
+    # today's defaults for the fields whose default changed since: not the run that made the record
+    for key, value in (("actor_gradient", "greedy"), ("bootstrap", "greedy")):
+        changed = load_config(ROOT / "configs" / "repro" / "n6.yaml",
+                              ["algorithm=edpc", "env.noise_rate=3", f"learner.{key}={value}"])  # fmt: skip
+        with pytest.raises(ConfigError, match=rf"learner\.{key}: '{value}' here, None there"):
+            check_record_matches(changed, record)
 
 
 def test_flat_params_are_dotted_and_complete():

@@ -38,6 +38,7 @@ learner:
   gamma: 0.95
   food_relations: false
   entity_embed: 0
-  # MADDPG's actor and critic target (the defaults until 2026-12-19)
+  # MADDPG's actor and critic target, and the critic's embedding flag (the defaults until 2026-12-19)
   actor_gradient: gumbel
   bootstrap: policy
+  entity_embed_critic: true

@@ -5,8 +5,8 @@ thread each, as the actors run) trains a few timed rounds after its warm-up, and
 evaluation episodes; from those rates the projection adds up, per stage, the individuals' training (K of them
 sharing the cores given: ``max(1, K * threads / cores)`` times one individual's time), the stage-end validation
 (T_m episodes each, and the idle-agent count's ``EVAL_BATCH`` mode episodes each) and the final test (T_o episodes
-each). Warm-up rounds are counted at the training rate with
-updates (a slight overestimate); Ray start-up and checkpoint writes are left out (seconds).
+each). Warm-up rounds are counted at the training rate with updates (a slight overestimate); Ray start-up and
+checkpoint writes are left out (seconds).
 """
 
 from __future__ import annotations

@@ -85,8 +85,8 @@ class LearnerConfig(_Section):
     cost), lr actor 3e-3 and nature 1e-2, a 2,048-transition warm-up, and (since 2026-12-19) the greedy setting:
     ``food_relations`` with an entity embedding in the policy alone (``entity_embed=16``,
     ``entity_embed_critic=false``), gamma 0.9, a best-response critic target (``bootstrap="greedy"``) and the greedy
-    actor (``actor_gradient="greedy"``). Over six seeds at N = 3, sigma = 3 it scores 0.72-0.76 of the way from
-    random to scripted against the MADDPG-style update's 0.59, and an EDPC run on it reached 0.72 at N = 6 against
+    actor (``actor_gradient="greedy"``). Over six seeds at N = 3, sigma = 3 its variants score 0.72-0.76 of the way
+    from random to scripted against the MADDPG-style update's 0.59, and an EDPC run on it reached 0.72 at N = 6 against
     0.62 (README, "An EDPC run on the greedy setting"); it takes off later (~3,000 updates to half way, against
     ~2,200). ``bootstrap="policy"`` with ``actor_gradient="gumbel"`` (and ``gamma=0.95``, no relations or
     embedding) is MADDPG's own update. ``entropy_bonus``, ``entropy_target``, ``actor_warmup``, ``actor_delay``,
