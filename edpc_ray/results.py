@@ -56,6 +56,7 @@ BEFORE_FIELD = {
     "learner.actor_gradient": "gumbel",  # MADDPG's actor; "greedy" is the default since 2026-12-19
     "learner.bootstrap": "policy",  # MADDPG's critic target; "greedy" since 2026-12-19
     "learner.entity_embed_critic": True,  # every network embedded entities; False since 2026-12-19
+    "learner.exploration_epsilon": 0.0,  # Gumbel exploration alone; 0.1 since 2026-12-22
 }
 
 

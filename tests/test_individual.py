@@ -22,7 +22,7 @@ TIMING_FIELDS = {"wall_s", "env_steps_per_s", "updates_per_s"}
 SMALL = {
     "hidden": 16, "batch_size": 64, "warmup_transitions": 256, "update_every": 50, "replay_capacity": 20_000,
     "gamma": 0.95, "food_relations": False, "entity_embed": 0, "lr_actor": 1e-3, "lr_nature": 1e-3,
-    "actor_gradient": "gumbel", "bootstrap": "policy",
+    "actor_gradient": "gumbel", "bootstrap": "policy", "exploration_epsilon": 0.0,
 }  # fmt: skip
 
 

@@ -39,7 +39,7 @@ CriticStep = Callable[[Batch, torch.Tensor], tuple[float, float]]
 
 
 MADDPG_UPDATE = {"actor_gradient": "gumbel", "bootstrap": "policy", "gamma": 0.95, "food_relations": False,
-                 "entity_embed": 0}  # fmt: skip
+                 "entity_embed": 0, "exploration_epsilon": 0.0}  # fmt: skip
 
 
 def _learner(**overrides: object) -> AgentSetLearner:

@@ -43,7 +43,8 @@ LEARNER = LearnerConfig(
     variant="ra_maddpg", hidden=32, batch_size=256, update_every=100, warmup_transitions=2048,
     lr_actor=3e-3, lr_critic=1e-2, lr_nature=1e-2, nature_reward="online",
     gamma=0.95, food_relations=False, entity_embed=0,  # the settings measured below, not today's defaults
-    actor_gradient="gumbel", bootstrap="policy",  # MADDPG's update, the default when they were measured
+    actor_gradient="gumbel", bootstrap="policy", exploration_epsilon=0.0,  # MADDPG's update and exploration, the
+    # defaults when they were measured
 )  # fmt: skip
 N_ENVS = 32
 MARGIN = 20.0  # over the random policy's mean true episode reward per agent (see the module docstring)

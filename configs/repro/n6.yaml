@@ -42,3 +42,5 @@ learner:
   actor_gradient: gumbel
   bootstrap: policy
   entity_embed_critic: true
+  # MADDPG's exploration, Gumbel noise alone (the default until 2026-12-22)
+  exploration_epsilon: 0.0
