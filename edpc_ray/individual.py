@@ -200,8 +200,8 @@ class Individual:
 
     def ends_on_food(self, episodes: int = EVAL_BATCH, policy: str = "mode", seed: int | None = None) -> np.ndarray:
         """Each agent's share of ``episodes`` fresh games that it ends on a food, shape (N,). Played by the policy's
-        mode (default), an agent below ``IDLE_ON_FOOD`` is idle: the failure of the runs that stall (README,
-        "What a stalled seed does")."""
+        mode (default), an agent below ``IDLE_ON_FOOD`` is idle: the failure of the runs that stall
+        (``results/learn/README.md``, "What a stalled seed does")."""
         return self.play(episodes, policy, seed).on_food.mean(0)
 
     def play(self, episodes: int, policy: str = "learned", seed: int | None = None) -> Played:

@@ -5,17 +5,17 @@ every chunk of episodes its policy is validated on the same fixed noise-free gam
 and scripted policies are scored on those games in the same run. A score is read as the fraction of the way from
 random to scripted: 0 = random, 1 = scripted. Reported per cell: updates and training seconds (validation
 excluded) to first reach 50 % and 80 %, the best fraction and where, and the final fraction (mean of the last
-``FINAL_CHECKS`` validations) after the budget of updates. Two heuristics scored on the same games place the
-learned fraction: every agent to its nearest food ("nearest", no coordination: what the per-agent distance term
-alone asks for) and every agent to the food it is the closest agent to ("claimed", decentralised coordination
-that a policy with ``food_relations`` can express); see ``edpc_ray.policies``. Each check also prints the policy's
-mean action entropy on the validation games' first states and its dead actions there ((agent, action) pairs of
-mean probability below 1 %): an action the actor drove to ~0 early gets no gradient back (README, "Learning"), and
-the fraction of the policy played deterministically ("mode": each agent's most probable action, one-hot; the
-scores above sample the policy, as MADDPG trains and evaluates), whose best the tables add, and its idle agents:
-agents that end fewer than 10 % of those games (played by the mode) on a food. An idle agent is the failure of
-the seeds that stall (README, "What a stalled seed does"): one agent that never learned while the others hold
-their foods, which EDPC's reward-guided mutation repairs and one individual trained alone does not.
+``FINAL_CHECKS`` validations) after the budget of updates. Two heuristics scored on the same games place the learned
+fraction: every agent to its nearest food ("nearest", no coordination: what the per-agent distance term alone asks for)
+and every agent to the food it is the closest agent to ("claimed", decentralised coordination that a policy with
+``food_relations`` can express); see ``edpc_ray.policies``. Each check also prints the policy's mean action entropy on
+the validation games' first states and its dead actions there ((agent, action) pairs of mean probability below 1 %): an
+action the actor drove to ~0 early gets no gradient back (``results/learn/README.md``), and the fraction of the policy
+played deterministically ("mode": each agent's most probable action, one-hot; the scores above sample the policy, as
+MADDPG trains and evaluates), whose best the tables add, and its idle agents: agents that end fewer than 10 % of those
+games (played by the mode) on a food. An idle agent is the failure of the seeds that stall (``results/learn/README.md``,
+"What a stalled seed does"): one agent that never learned while the others hold their foods, which EDPC's reward-guided
+mutation repairs and one individual trained alone does not.
 
 The seed moves a run by more than most settings do, so ``--seeds 0 1 2 3`` trains every cell once per seed
 (``--jobs`` processes at a time, one thread each) and ends with a summary per cell: the mean and standard error
