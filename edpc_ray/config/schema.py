@@ -79,22 +79,21 @@ class _Section(BaseModel):
 
 
 class LearnerConfig(_Section):
-    """RA-MADDPG and its variants (paper section III). The paper gives no learner hyperparameters; the defaults are
-    the public MADDPG/EPC/R-MADDPG code's except where ``python -m edpc_ray.bench learn`` and EDPC runs measured
-    better (README, "Learning"; every run in ``results/learn/README.md``): hidden 32 and batch 256 (not 64 and 1024:
-    the same scores at a quarter of the cost), lr actor 3e-3 and nature 1e-2, a 2,048-transition warm-up, since
-    2026-12-19 the greedy setting: ``food_relations`` with an entity embedding in the policy alone
-    (``entity_embed=16``, ``entity_embed_critic=false``), gamma 0.9, a best-response critic target
-    (``bootstrap="greedy"``) and the greedy actor (``actor_gradient="greedy"``), and since 2026-12-22 epsilon-greedy
-    exploration (``exploration_epsilon=0.1``). Over six seeds at N = 3, sigma = 3 the greedy setting scores 0.68 of
-    the way from random to scripted against the MADDPG-style update's 0.59, and 0.74 with the exploration, which
-    was ahead on every seed (at N = 6 on both seeds run); an EDPC run on the greedy setting reached 0.72 at N = 6
-    against 0.62. It takes off later (~3,000 updates to half way, against ~2,200). ``bootstrap="policy"`` with
-    ``actor_gradient="gumbel"`` (and ``gamma=0.95``, no relations or embedding, ``exploration_epsilon=0``) is
-    MADDPG's own update. ``entropy_bonus``, ``entropy_target``, ``actor_warmup``, ``actor_delay``,
-    ``actor_gradient="expected"`` and ``n_step`` are measured options that did not lift the mean over seeds. Some
-    seeds end with one agent that never learns ("What a stalled seed does" in ``results/learn/README.md``), which
-    EDPC's reward-guided mutation repairs."""
+    """RA-MADDPG and its variants (paper section III). The paper gives no learner hyperparameters; the defaults are the
+    public MADDPG/EPC/R-MADDPG code's except where ``python -m edpc_ray.bench learn`` and EDPC runs measured better
+    (README, "Learning"; every run in ``results/learn/README.md``): hidden 32 and batch 256 (not 64 and 1024: the same
+    scores at a quarter of the cost), lr actor 3e-3 and nature 1e-2, a 2,048-transition warm-up, since 2026-12-19 the
+    greedy setting: ``food_relations`` with an entity embedding in the policy alone (``entity_embed=16``,
+    ``entity_embed_critic=false``), gamma 0.9, a best-response critic target (``bootstrap="greedy"``) and the greedy
+    actor (``actor_gradient="greedy"``), and since 2026-12-22 epsilon-greedy exploration (``exploration_epsilon=0.1``).
+    Over six seeds at N = 3, sigma = 3 the greedy setting scores 0.68 of the way from random to scripted against the
+    MADDPG-style update's 0.59, and 0.74 with the exploration, ahead on five seeds and level on one (at N = 6 ahead on
+    both seeds run); an EDPC run on the greedy setting reached 0.72 at N = 6 against 0.62. It takes off later (~3,000
+    updates to half way, against ~2,200). ``bootstrap="policy"`` with ``actor_gradient="gumbel"`` (and ``gamma=0.95``,
+    no relations or embedding, ``exploration_epsilon=0``) is MADDPG's own update. ``entropy_bonus``, ``entropy_target``,
+    ``actor_warmup``, ``actor_delay``, ``actor_gradient="expected"`` and ``n_step`` are measured options that did not
+    lift the mean over seeds. Some seeds end with one agent that never learns ("What a stalled seed does" in
+    ``results/learn/README.md``), which EDPC's reward-guided mutation repairs."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
