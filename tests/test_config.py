@@ -165,10 +165,10 @@ def test_repro_record_config_still_matches():
                 assert fields.pop(key) == before, f"{section}.{key}"
     assert ours == {k: v for k, v in stored.items() if k not in paths}
     # today's defaults for the fields whose default changed since: not the run that made the record
-    for key, value in (("actor_gradient", "greedy"), ("bootstrap", "greedy")):
+    for key, value in (("actor_gradient", "greedy"), ("bootstrap", "greedy"), ("exploration_epsilon", 0.1)):
         changed = load_config(ROOT / "configs" / "repro" / "n6.yaml",
                               ["algorithm=edpc", "env.noise_rate=3", f"learner.{key}={value}"])  # fmt: skip
-        with pytest.raises(ConfigError, match=rf"learner\.{key}: '{value}' here, None there"):
+        with pytest.raises(ConfigError, match=rf"learner\.{key}: {value!r} here, None there"):
             check_record_matches(changed, record)
 
 
