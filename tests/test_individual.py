@@ -309,7 +309,7 @@ def test_exploration_epsilon_stores_uniform_one_hot_actions() -> None:
     played); 0 (the default) stores the policy's soft Gumbel samples, as MADDPG does."""
 
     def stored(epsilon: float) -> torch.Tensor:
-        ind = Individual(GameConfig(n_agents=3), LearnerConfig(exploration_epsilon=epsilon, **SMALL),
+        ind = Individual(GameConfig(n_agents=3), LearnerConfig(**{**SMALL, "exploration_epsilon": epsilon}),
                          IndividualConfig(n_envs=4), seed=2)  # fmt: skip
         ind.train(4)
         return ind.replay.actions[: len(ind.replay)]
