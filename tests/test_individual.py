@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from edpc_ray.config import IndividualConfig, LearnerConfig
+from edpc_ray.config import MADDPG_UPDATE, IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import FoodCollection, GameConfig, GameState, observe
 from edpc_ray.individual import Individual, TrainReport, mean_of_made
 from edpc_ray.learner import lr_scale
@@ -21,8 +21,7 @@ TIMING_FIELDS = {"wall_s", "env_steps_per_s", "updates_per_s"}
 # were when the pinned numbers below were recorded (the defaults changed since: config/schema.py LearnerConfig).
 SMALL = {
     "hidden": 16, "batch_size": 64, "warmup_transitions": 256, "update_every": 50, "replay_capacity": 20_000,
-    "gamma": 0.95, "food_relations": False, "entity_embed": 0, "lr_actor": 1e-3, "lr_nature": 1e-3,
-    "actor_gradient": "gumbel", "bootstrap": "policy", "exploration_epsilon": 0.0,
+    "lr_actor": 1e-3, "lr_nature": 1e-3, **MADDPG_UPDATE,
 }  # fmt: skip
 
 
@@ -306,7 +305,7 @@ def test_exploration_hold_draws_noise_once_per_hold(hold: int, draws: int) -> No
 
 def test_exploration_epsilon_stores_uniform_one_hot_actions() -> None:
     """learner.exploration_epsilon = 1: every training action is a one-hot action (the replay holds what was
-    played); 0 (the default) stores the policy's soft Gumbel samples, as MADDPG does."""
+    played); 0 (MADDPG's, pinned by SMALL) stores the policy's soft Gumbel samples."""
 
     def stored(epsilon: float) -> torch.Tensor:
         ind = Individual(GameConfig(n_agents=3), LearnerConfig(**{**SMALL, "exploration_epsilon": epsilon}),

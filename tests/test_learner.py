@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from edpc_ray.bench.learner import synthetic_batch
-from edpc_ray.config import VARIANTS, LearnerConfig
+from edpc_ray.config import MADDPG_UPDATE, VARIANTS, LearnerConfig
 from edpc_ray.envs.food_collection import observe
 from edpc_ray.envs.uncertainty import RewardNoise
 from edpc_ray.learner import (
@@ -36,10 +36,6 @@ from edpc_ray.replay import Batch, Chain
 
 N_AGENTS, N_FOODS, SAMPLES = 3, 3, 32
 CriticStep = Callable[[Batch, torch.Tensor], tuple[float, float]]
-
-
-MADDPG_UPDATE = {"actor_gradient": "gumbel", "bootstrap": "policy", "gamma": 0.95, "food_relations": False,
-                 "entity_embed": 0, "exploration_epsilon": 0.0}  # fmt: skip
 
 
 def _learner(**overrides: object) -> AgentSetLearner:

@@ -35,16 +35,14 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
-from edpc_ray.config import IndividualConfig, LearnerConfig
+from edpc_ray.config import MADDPG_UPDATE, IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import GameConfig
 from edpc_ray.individual import Individual
 
 LEARNER = LearnerConfig(
     variant="ra_maddpg", hidden=32, batch_size=256, update_every=100, warmup_transitions=2048,
     lr_actor=3e-3, lr_critic=1e-2, lr_nature=1e-2, nature_reward="online",
-    gamma=0.95, food_relations=False, entity_embed=0,  # the settings measured below, not today's defaults
-    actor_gradient="gumbel", bootstrap="policy", exploration_epsilon=0.0,  # MADDPG's update and exploration, the
-    # defaults when they were measured
+    **MADDPG_UPDATE,  # the update measured below (the defaults then), not today's defaults
 )  # fmt: skip
 N_ENVS = 32
 MARGIN = 20.0  # over the random policy's mean true episode reward per agent (see the module docstring)

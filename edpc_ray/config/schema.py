@@ -200,6 +200,15 @@ class LearnerConfig(_Section):
         return self.variant in ("r_maddpg", "ra_maddpg")
 
 
+# The LearnerConfig fields that restore MADDPG's own update and exploration (the defaults before 2026-12-19 and
+# 2026-12-22): a policy-gradient actor through a Gumbel sample, the critic's target under the target policy, no
+# entity relations or embedding, Gumbel noise alone. ``LearnerConfig(**{**MADDPG_UPDATE, ...})``.
+MADDPG_UPDATE: dict[str, Any] = {
+    "actor_gradient": "gumbel", "bootstrap": "policy", "gamma": 0.95, "food_relations": False, "entity_embed": 0,
+    "exploration_epsilon": 0.0,
+}  # fmt: skip
+
+
 class IndividualConfig(_Section):
     """How one individual (an agent set and its games) runs."""
 
