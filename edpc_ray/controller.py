@@ -218,10 +218,13 @@ class Controller:
             target = min(done + chunk, episodes)
             reports = self.population.train_until(target)  # individual order
             done = math.ceil(target / b) * b
-            for curve, r in zip(rounds, reports, strict=True):
+            for k, (curve, r) in enumerate(zip(rounds, reports, strict=True)):
                 if r.curve:  # an individual that fell back re-trains episodes: keep the history of its weights
                     curve[:] = [p for p in curve if p[0] < r.curve[0][0]]
                 curve.extend(r.curve)
+                for updates, idle, source in r.repairs:  # learner.idle_repair_every
+                    self.say(f"stage {stage_number}/{len(self.stages)} N={n_agents} ind {k}: after {updates} updates "
+                             f"idle agent {idle} <- copy of agent {source}")  # fmt: skip
             elapsed = time.perf_counter() - start
             if self.log:
                 self.log.train(stage_index, n_agents, reports)

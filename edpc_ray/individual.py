@@ -27,6 +27,7 @@ AgentWeights = dict[str, Tensor]  # one agent's networks and targets, CPU tensor
 POLICIES = ("learned", "mode", "scripted", "random", "nearest", "claimed")  # mode: learned, argmax; edpc_ray.policies
 EVAL_BATCH = 256  # games per validation round
 IDLE_ON_FOOD = 0.1  # an agent that ends fewer than this share of games on a food is idle (``ends_on_food``)
+REPAIR_SOURCE_ON_FOOD = 0.5  # an idle agent is repaired from an agent that ends at least this share on a food
 
 
 class Played(NamedTuple):
@@ -54,6 +55,7 @@ class TrainReport:
     mean_true_reward: float
     agent_true_rewards: tuple[float, ...]  # per agent, mean true episode reward
     curve: tuple[tuple[int, float, float], ...] = field(default=())  # (episodes so far, noisy, true) per round
+    repairs: tuple[tuple[int, int, int], ...] = field(default=())  # (updates so far, idle agent, its source)
 
 
 class Individual:
@@ -129,14 +131,32 @@ class Individual:
 
     def _train_rounds(self, rounds: int) -> TrainReport:
         tally = _Tally(self.n_agents, self.device, time.perf_counter(), self.updates)
+        every = self.learner_config.idle_repair_every
         for _ in range(rounds):
+            updates_before = self.updates
             episode = Episode(self.envs, self._exploring_policy())
             for step in episode:  # collect B transitions, then learn from the replay when an update is due
                 self.replay.add(step.state, step.actions, step.out.reward, step.next_state)
                 tally.losses += self._update_when_due(self.envs.batch_size)
             self.episodes_done += self.envs.batch_size
             tally.add(episode, self.episodes_done)  # a point of the learning curve per round
+            if every and self.updates // every > updates_before // every:  # at a round's end: a checkpoint sees none
+                tally.repairs += self.repair_idle(derive_seed(self.seed, "idle_repair", self.updates // every))
         return tally.report(self.game.episode_length, self.updates)
+
+    def repair_idle(self, seed: int) -> list[tuple[int, int, int]]:
+        """Reward-guided mutation inside the set: every idle agent becomes a copy of the agent that ends most often
+        on a food (``idle_repairs``), judged on ``EVAL_BATCH`` noise-free games of ``seed`` played by the mode.
+
+        The failure it repairs is the lazy agent of the runs that stall (``results/learn/README.md``, "What a
+        stalled seed does"): one agent that never learned while the others hold their foods. No reward is read, so
+        it is the same under any noise rate. Returns (updates so far, idle agent, source) per copy made.
+        """
+        made = []
+        for dst, src in idle_repairs(self.ends_on_food(EVAL_BATCH, "mode", seed=seed)):
+            self.learner.copy_agent(src, dst)
+            made.append((self.updates, dst, src))
+        return made
 
     def _exploring_policy(self) -> Policy:
         """The training games' actions: Gumbel-softmax samples, with noise fresh each step (MADDPG) or held for
@@ -267,6 +287,16 @@ class Individual:
         self.envs._noise_rng.set_state(g["noise"])
 
 
+def idle_repairs(on_food: np.ndarray) -> list[tuple[int, int]]:
+    """(idle agent, source) pairs: each agent ending fewer than ``IDLE_ON_FOOD`` of the games on a food, paired
+    with the agent ending on one most often (the lowest index among equals), if that share is at least
+    ``REPAIR_SOURCE_ON_FOOD``; none otherwise (early in training no agent has learned yet, so none is copied)."""
+    src = int(np.argmax(on_food))
+    if on_food[src] < REPAIR_SOURCE_ON_FOOD:
+        return []
+    return [(int(k), src) for k in np.flatnonzero(on_food < IDLE_ON_FOOD)]
+
+
 def mean_of_made(losses: list[tuple[float, ...]], width: int = 3) -> np.ndarray:
     """Each column's mean over the updates that made that step (nan entries: a step not made, e.g. the policy's
     during ``actor_warmup``); nan where none did."""
@@ -287,6 +317,7 @@ class _Tally:
         self.true_reward = torch.zeros_like(self.reward)
         self.episodes = 0
         self.curve: list[tuple[int, float, float]] = []
+        self.repairs: list[tuple[int, int, int]] = []
 
     def add(self, episode: Episode, episodes_done: int) -> None:
         """One round of B games: its rewards [B, N] and a point on the curve."""
@@ -305,7 +336,7 @@ class _Tally:
             updates_per_s=n_updates / wall,
             critic_loss=float(mean_losses[0]), actor_loss=float(mean_losses[1]), nature_loss=float(mean_losses[2]),
             mean_reward=float((self.reward / n).mean()) if n else math.nan, mean_true_reward=float(np.mean(agent_true)),
-            agent_true_rewards=tuple(agent_true), curve=tuple(self.curve),
+            agent_true_rewards=tuple(agent_true), curve=tuple(self.curve), repairs=tuple(self.repairs),
         )  # fmt: skip
 
 

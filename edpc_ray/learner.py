@@ -429,6 +429,22 @@ class AgentSetLearner(nn.Module):
             self.optimizers[role] = make_adam(getattr(self, role).parameters(), self.base_lr(role))
         self.entropy_beta = self.initial_beta()
 
+    @torch.no_grad()
+    def copy_agent(self, src: int, dst: int) -> None:
+        """Make agent ``dst`` a copy of agent ``src`` mid-training: networks, targets, their Adam moments and the
+        entropy weight. The other agents, the optimisers' step counts and the replay are untouched."""
+        for k in (src, dst):
+            if not 0 <= k < self.n_agents:
+                raise IndexError(f"agent index {k} out of range for a set of {self.n_agents}")
+        for p in self._named_stacked().values():
+            p[dst] = p[src]
+        for optimizer in self.optimizers.values():
+            for state in optimizer.state.values():
+                for key in ("exp_avg", "exp_avg_sq"):
+                    if key in state:
+                        state[key][dst] = state[key][src]
+        self.entropy_beta[dst] = self.entropy_beta[src]
+
     def _named_stacked(self) -> dict[str, nn.Parameter]:
         out: dict[str, nn.Parameter] = {}
         for role, online, target in self.roles():

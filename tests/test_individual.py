@@ -12,7 +12,7 @@ import torch
 
 from edpc_ray.config import MADDPG_UPDATE, IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import FoodCollection, GameConfig, GameState, observe
-from edpc_ray.individual import Individual, TrainReport, mean_of_made
+from edpc_ray.individual import IDLE_ON_FOOD, REPAIR_SOURCE_ON_FOOD, Individual, TrainReport, idle_repairs, mean_of_made
 from edpc_ray.learner import lr_scale
 from edpc_ray.policies import claimed_food_actions, nearest_food_actions, scripted_actions
 
@@ -55,7 +55,7 @@ def test_same_seed_same_numbers() -> None:
 @pytest.mark.parametrize(
     "learner",
     [{}, {"entropy_bonus": 0.05, "entropy_target": 1.5}, {"n_step": 3, "actor_gradient": "expected"},
-     {"bootstrap": "double"}],
+     {"bootstrap": "double"}, {"idle_repair_every": 3}],
 )  # fmt: skip
 def test_checkpoint_restore_continues_identically(learner: dict[str, object]) -> None:
     """restore(checkpoint) on a fresh individual continues exactly as the original.
@@ -344,3 +344,68 @@ def test_mean_of_made_skips_the_steps_not_made() -> None:
     out = mean_of_made([(1.0, nan, nan), (3.0, 2.0, nan)])
     assert out[0] == 2.0 and out[1] == 2.0 and math.isnan(out[2])
     assert all(math.isnan(x) for x in mean_of_made([]))
+
+
+def test_idle_repairs_pair_each_idle_agent_with_the_agent_on_a_food_most_often() -> None:
+    assert idle_repairs(np.array([0.9, 0.05, 0.6])) == [(1, 0)]
+    assert idle_repairs(np.array([0.0, 0.7, 0.02, 0.7])) == [(0, 1), (2, 1)]  # equals: the lowest index
+    assert idle_repairs(np.array([0.8, IDLE_ON_FOOD, 0.5])) == []  # at the threshold an agent is not idle
+    assert idle_repairs(np.array([0.9, 0.8, 0.7])) == []
+    # before any agent has learned (none at REPAIR_SOURCE_ON_FOOD) nothing is copied, however idle they are
+    assert idle_repairs(np.array([REPAIR_SOURCE_ON_FOOD - 0.01, 0.0, 0.0])) == []
+    assert idle_repairs(np.array([REPAIR_SOURCE_ON_FOOD, 0.0, 0.3])) == [(1, 0)]
+
+
+def test_copy_agent_copies_one_agents_networks_targets_and_adam_moments_over_another() -> None:
+    ind = _individual(entropy_bonus=0.05, entropy_target=1.5)
+    ind.train(32)
+    learner = ind.learner
+    before = [ind.agent_weights(k) for k in range(3)]
+    moments = {key: [s[key].clone() for o in learner.optimizers.values() for s in o.state.values()]
+               for key in ("exp_avg", "exp_avg_sq")}  # fmt: skip
+    learner.entropy_beta = torch.tensor([0.1, 0.2, 0.3])
+    learner.copy_agent(0, 2)
+    after = [ind.agent_weights(k) for k in range(3)]
+    assert all(torch.equal(after[2][key], before[0][key]) for key in before[0])  # targets included ("role_target/")
+    assert any(key.startswith("critic_target/") for key in before[0])
+    for k in (0, 1):
+        assert all(torch.equal(after[k][key], before[k][key]) for key in before[k])
+    for key, old in moments.items():
+        new = [s[key] for o in learner.optimizers.values() for s in o.state.values()]
+        assert all(torch.equal(n[2], o[0]) and torch.equal(n[:2], o[:2]) for n, o in zip(new, old, strict=True))
+    assert learner.entropy_beta.tolist() == pytest.approx([0.1, 0.2, 0.1])
+    with pytest.raises(IndexError, match="out of range"):
+        learner.copy_agent(0, 3)
+    ind.train(8)  # trains on from the copy
+    assert ind.weights_finite()
+
+
+def test_idle_repair_checks_at_its_update_boundaries_and_copies_the_idle_agents(monkeypatch) -> None:
+    """Every ``idle_repair_every`` updates (at the end of the round that crosses the boundary) the set plays
+    games of a seed derived from the boundary; an idle agent there becomes a copy of the best agent, reported in
+    TrainReport.repairs."""
+    ind = _individual(idle_repair_every=5)
+    seen: list[tuple[int, int | None]] = []
+
+    def ends_on_food(episodes: int, policy: str = "mode", seed: int | None = None) -> np.ndarray:
+        seen.append((ind.updates, seed))
+        assert policy == "mode"
+        return np.array([0.8, 0.0, 0.4])
+
+    monkeypatch.setattr(ind, "ends_on_food", ends_on_food)
+    report = ind.train(48)  # 8 games a round: 200 transitions, 4 updates once the replay holds 256
+    assert report.updates == ind.updates >= 10
+    assert [u // 5 for u, _ in seen] == list(range(1, ind.updates // 5 + 1))  # one check per boundary crossed
+    assert len({s for _, s in seen}) == len(seen)  # each boundary its own games
+    assert report.repairs == tuple((u, 1, 0) for u, _ in seen)
+    assert all(torch.equal(v, ind.agent_weights(0)[k]) for k, v in ind.agent_weights(1).items())
+
+
+def test_idle_repair_that_copies_nothing_leaves_training_unchanged() -> None:
+    """The repair's check plays its own games and draws from no training stream: while it copies nothing (an
+    untrained set has no agent on a food half the time), training matches a set without it number for number."""
+    a, b = _individual(idle_repair_every=3), _individual()
+    ra, rb = a.train(48), b.train(48)
+    assert ra.updates >= 6 and ra.repairs == ()
+    assert _numbers(ra) == _numbers(rb)
+    assert (a.validate(16) == b.validate(16)).all()

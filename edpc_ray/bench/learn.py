@@ -70,6 +70,7 @@ class Check(NamedTuple):
     dead_actions: int = 0  # (agent, action) pairs of mean probability < DEAD_ACTION_P there
     mode: float = float("nan")  # the fraction of the policy played by its most probable action (no sampling)
     idle_agents: int = -1  # agents ending < IDLE_ON_FOOD of the mode policy's validation games on a food (-1: n/a)
+    repairs: int = 0  # idle agents copied over so far (``learner.idle_repair_every``)
 
 
 class Cell(NamedTuple):
@@ -123,16 +124,23 @@ def learning_curve(
                                check=False).reset()  # fmt: skip
     checks: list[Check] = []
     train_s = 0.0
+    repairs = 0
     while ind.updates < updates:
         start = time.perf_counter()
-        ind.train(chunk_episodes)
+        report = ind.train(chunk_episodes)
         train_s += time.perf_counter() - start
+        repairs += len(report.repairs)
+        if log:
+            for at, dst, src in report.repairs:
+                print(f"    {prefix}N={n_agents} sigma={sigma:g}: {at:>6} updates  idle agent {dst} <- copy of "
+                      f"agent {src}", flush=True)  # fmt: skip
         s = score("learned")
         mode, on_food = mode_validation(ind, validation_episodes)
         entropy, probs = ind.learner.action_distribution(first_obs)
         idle = int((on_food < IDLE_ON_FOOD).sum())
         check = Check(ind.updates, train_s, s, fraction_of(s, random, scripted), entropy.mean().item(),
-                      int((probs < DEAD_ACTION_P).sum()), fraction_of(mode, random, scripted), idle)  # fmt: skip
+                      int((probs < DEAD_ACTION_P).sum()), fraction_of(mode, random, scripted), idle,
+                      repairs)  # fmt: skip
         checks.append(check)
         if log:
             print(f"    {prefix}N={n_agents} sigma={sigma:g}: {ind.updates:>6} updates {train_s:>7.1f} s  "
@@ -154,7 +162,7 @@ def _reach(check: Check | None) -> str:
 def format_table(cells: list[Cell]) -> str:
     lines = [f"{'N':>3} {'sigma':>5} {'random':>6} {'script':>6} {'upd@50%':>7} {'s@50%':>6} {'upd@80%':>7} "
              f"{'s@80%':>6} {'best':>5} {'at upd':>6} {'final':>5} {'fin/best':>8} {'updates':>7} "
-             f"{'target':>6} {'nearest':>7} {'claimed':>7} {'mode':>5} {'idle':>4}"]  # fmt: skip
+             f"{'target':>6} {'nearest':>7} {'claimed':>7} {'mode':>5} {'idle':>4} {'repairs':>7}"]  # fmt: skip
     for c in cells:
         best, hit = c.best, meets_target(c)
         met = "-" if hit is None else ("met" if hit else "MISSED")
@@ -163,7 +171,7 @@ def format_table(cells: list[Cell]) -> str:
             f"{_reach(c.first(0.8))} {best.fraction:>5.2f} {best.updates:>6} {c.final:>5.2f} "
             f"{c.final / best.fraction if best.fraction > 0 else float('nan'):>8.2f} {c.checks[-1].updates:>7} "
             f"{met:>6} {c.fraction(c.nearest):>7.2f} {c.fraction(c.claimed):>7.2f} {c.best_mode:>5.2f} "
-            f"{c.checks[-1].idle_agents:>4}"
+            f"{c.checks[-1].idle_agents:>4} {c.checks[-1].repairs:>7}"
         )
     return "\n".join(lines)
 

@@ -166,6 +166,12 @@ class LearnerConfig(_Section):
         description="training games: each agent's action is, with this probability per step, a uniform one-hot "
         "action instead of its policy's sample (0: MADDPG's Gumbel exploration alone; 0.1 since 2026-12-22)",
     )  # fmt: skip
+    idle_repair_every: Int = Field(
+        0, ge=0,
+        description="every this many updates of a stage, each idle agent (ending < 10 % of 256 noise-free games "
+        "on a food, played by the mode) becomes a copy of the agent ending on one most often, if that one does in "
+        ">= half of them: reward-guided mutation inside one set (0: never)",
+    )  # fmt: skip
     replay_capacity: Int = Field(1_000_000, gt=0, description="transitions (joint steps of one game)")
     dtype: Dtype = Field(
         "auto", description="auto (bf16 where native: CUDA, avx512_bf16 or AMX; else fp32) | float32 | bfloat16"

@@ -61,6 +61,8 @@ class StageLogger:
                 (f"perf/N{n_agents}/ind{k}/env_steps_per_s", r.env_steps_per_s, last),
                 (f"perf/N{n_agents}/ind{k}/updates_per_s", r.updates_per_s, last),
             ]  # fmt: skip
+            if r.repairs:  # idle agents copied over in this call (learner.idle_repair_every)
+                metrics.append((f"{prefix}/idle_repairs", len(r.repairs), last))
         episodes_in_stage = max(r.curve[-1][0] for r in reports)
         self.run_episodes = offset + episodes_in_stage
         mean_true = float(np.mean([r.mean_true_reward for r in reports]))
