@@ -165,7 +165,9 @@ def test_repro_record_config_still_matches():
                 assert fields.pop(key) == before, f"{section}.{key}"
     assert ours == {k: v for k, v in stored.items() if k not in paths}
     # today's defaults for the fields whose default changed since: not the run that made the record
-    for key, value in (("actor_gradient", "greedy"), ("bootstrap", "greedy"), ("exploration_epsilon", 0.1)):
+    changed_defaults = (("actor_gradient", "greedy"), ("bootstrap", "greedy"), ("exploration_epsilon", 0.1),
+                        ("idle_repair_every", 1000))  # fmt: skip
+    for key, value in changed_defaults:
         changed = load_config(ROOT / "configs" / "repro" / "n6.yaml",
                               ["algorithm=edpc", "env.noise_rate=3", f"learner.{key}={value}"])  # fmt: skip
         with pytest.raises(ConfigError, match=rf"learner\.{key}: {value!r} here, None there"):

@@ -44,3 +44,5 @@ learner:
   entity_embed_critic: true
   # MADDPG's exploration, Gumbel noise alone (the default until 2026-12-22)
   exploration_epsilon: 0.0
+  # no idle agent copied within a set (the default until 2026-12-22)
+  idle_repair_every: 0

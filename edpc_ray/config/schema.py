@@ -85,15 +85,17 @@ class LearnerConfig(_Section):
     scores at a quarter of the cost), lr actor 3e-3 and nature 1e-2, a 2,048-transition warm-up, since 2026-12-19 the
     greedy setting: ``food_relations`` with an entity embedding in the policy alone (``entity_embed=16``,
     ``entity_embed_critic=false``), gamma 0.9, a best-response critic target (``bootstrap="greedy"``) and the greedy
-    actor (``actor_gradient="greedy"``), and since 2026-12-22 epsilon-greedy exploration (``exploration_epsilon=0.1``).
+    actor (``actor_gradient="greedy"``), and since 2026-12-22 epsilon-greedy exploration (``exploration_epsilon=0.1``)
+    and the idle-agent repair (``idle_repair_every=1000``).
     Over six seeds at N = 3, sigma = 3 the greedy setting scores 0.68 of the way from random to scripted against the
     MADDPG-style update's 0.59, and 0.74 with the exploration, ahead on five seeds and level on one (at N = 6 ahead on
     both seeds run); an EDPC run on the greedy setting reached 0.72 at N = 6 against 0.62. It takes off later (~3,000
     updates to half way, against ~2,200). ``bootstrap="policy"`` with ``actor_gradient="gumbel"`` (and ``gamma=0.95``,
-    no relations or embedding, ``exploration_epsilon=0``) is MADDPG's own update. ``entropy_bonus``, ``entropy_target``,
-    ``actor_warmup``, ``actor_delay``, ``actor_gradient="expected"`` and ``n_step`` are measured options that did not
-    lift the mean over seeds. Some seeds end with one agent that never learns ("What a stalled seed does" in
-    ``results/learn/README.md``), which EDPC's reward-guided mutation repairs."""
+    no relations or embedding, ``exploration_epsilon=0``, ``idle_repair_every=0``) is MADDPG's own update.
+    ``entropy_bonus``, ``entropy_target``, ``actor_warmup``, ``actor_delay``, ``actor_gradient="expected"`` and
+    ``n_step`` are measured options that did not lift the mean over seeds. Without the repair some seeds end with one
+    agent that never learns ("What a stalled seed does" in ``results/learn/README.md``); copying the set's best agent
+    over it, EDPC's reward-guided mutation inside one set, lifts those seeds to the others' level."""
 
     SECTION: ClassVar[str] = "learner"
     variant: Variant = Field(
@@ -167,10 +169,10 @@ class LearnerConfig(_Section):
         "action instead of its policy's sample (0: MADDPG's Gumbel exploration alone; 0.1 since 2026-12-22)",
     )  # fmt: skip
     idle_repair_every: Int = Field(
-        0, ge=0,
+        1000, ge=0,
         description="every this many updates of a stage, each idle agent (ending < 10 % of 256 noise-free games "
         "on a food, played by the mode) becomes a copy of the agent ending on one most often, if that one does in "
-        ">= half of them: reward-guided mutation inside one set (0: never)",
+        ">= half of them: reward-guided mutation inside one set (0: never; 1000 since 2026-12-22)",
     )  # fmt: skip
     replay_capacity: Int = Field(1_000_000, gt=0, description="transitions (joint steps of one game)")
     dtype: Dtype = Field(
@@ -208,10 +210,11 @@ class LearnerConfig(_Section):
 
 # The LearnerConfig fields that restore MADDPG's own update and exploration (the defaults before 2026-12-19 and
 # 2026-12-22): a policy-gradient actor through a Gumbel sample, the critic's target under the target policy, no
-# entity relations or embedding, Gumbel noise alone. ``LearnerConfig(**{**MADDPG_UPDATE, ...})``.
+# entity relations or embedding, Gumbel noise alone, no agent copied within a set.
+# ``LearnerConfig(**{**MADDPG_UPDATE, ...})``.
 MADDPG_UPDATE: dict[str, Any] = {
     "actor_gradient": "gumbel", "bootstrap": "policy", "gamma": 0.95, "food_relations": False, "entity_embed": 0,
-    "exploration_epsilon": 0.0,
+    "exploration_epsilon": 0.0, "idle_repair_every": 0,
 }  # fmt: skip
 
 
