@@ -21,9 +21,12 @@ def test_projection_adds_stages_shares_cores_and_counts_validation_and_test():
     assert costs[0].individual_s == pytest.approx(3125 * 3.0)  # 100,000 / 32 rounds of 3 s
     assert costs[0].train_s == pytest.approx(1.5 * costs[0].individual_s)  # K = 3 individuals on 2 cores
     assert costs[0].updates == 25_000
-    # T_m = 25 at the stage's end, and one EVAL_BATCH of mode games counting idle agents
-    assert costs[0].validation_s == pytest.approx((25 + EVAL_BATCH) * 0.001 * 1.5)
-    assert costs[-1].validation_s == pytest.approx((10_000 + 25 + EVAL_BATCH) * 0.001 * 1.5)  # + the test, T_o = 1e4
+    # T_m = 25 at the stage's end, one EVAL_BATCH of mode games counting idle agents, and one per 1,000 updates
+    # for the idle-agent repair's checks (25 in stage 1, 12 in stage 3's 12,504 updates)
+    assert costs[0].validation_s == pytest.approx((25 + 26 * EVAL_BATCH) * 0.001 * 1.5)
+    assert costs[-1].validation_s == pytest.approx((10_000 + 25 + 13 * EVAL_BATCH) * 0.001 * 1.5)  # + T_o = 1e4
+    no_repair = project(_paper("individual.n_envs=32", "learner.idle_repair_every=0"), rates, cores=2)
+    assert no_repair[0].validation_s == pytest.approx((25 + EVAL_BATCH) * 0.001 * 1.5)
     assert share(config, cores=16) == 1.0  # more cores than individuals: no sharing
     text = format_projection(config, costs, rates, cores=2)
     assert "total projected wall time" in text and "NOT met" in text

@@ -14,8 +14,9 @@ action the actor drove to ~0 early gets no gradient back (``results/learn/README
 played deterministically ("mode": each agent's most probable action, one-hot; the scores above sample the policy, as
 MADDPG trains and evaluates), whose best the tables add, and its idle agents: agents that end fewer than 10 % of those
 games (played by the mode) on a food. An idle agent is the failure of the seeds that stall (``results/learn/README.md``,
-"What a stalled seed does"): one agent that never learned while the others hold their foods, which EDPC's reward-guided
-mutation repairs and one individual trained alone does not.
+"What a stalled seed does"): one agent that never learned while the others hold their foods. The learner's idle-agent
+repair (``idle_repair_every``, on by default) copies the set's best agent over such an agent; each copy is printed and
+the table counts them.
 
 The seed moves a run by more than most settings do, so ``--seeds 0 1 2 3`` trains every cell once per seed
 (``--jobs`` processes at a time, one thread each) and ends with a summary per cell: the mean and standard error

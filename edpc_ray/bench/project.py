@@ -4,8 +4,9 @@ For each stage size N of the config, one ``Individual`` with the config's learne
 thread each, as the actors run) trains a few timed rounds after its warm-up, and plays a batch of noise-free
 evaluation episodes; from those rates the projection adds up, per stage, the individuals' training (K of them
 sharing the cores given: ``max(1, K * threads / cores)`` times one individual's time), the stage-end validation
-(T_m episodes each, and the idle-agent count's ``EVAL_BATCH`` mode episodes each) and the final test (T_o episodes
-each). Warm-up rounds are counted at the training rate with updates (a slight overestimate); Ray start-up and
+(T_m episodes each, and the idle-agent count's ``EVAL_BATCH`` mode episodes each), the idle-agent repair's checks
+during training (``EVAL_BATCH`` mode episodes per ``learner.idle_repair_every`` updates) and the final test (T_o
+episodes each). Warm-up rounds are counted at the training rate with updates (a slight overestimate); Ray start-up and
 checkpoint writes are left out (seconds).
 """
 
@@ -38,7 +39,8 @@ class StageCost(NamedTuple):
     updates: int  # per individual
     individual_s: float  # one individual's training seconds
     train_s: float  # the stage's training wall time with K individuals on the cores
-    validation_s: float  # stage-end validation (T_m + EVAL_BATCH episodes per individual), + the final test at the last
+    validation_s: float  # stage-end validation (T_m + EVAL_BATCH episodes per individual), the idle-repair checks,
+    # + the final test at the last
 
 
 def resolve_config(name: str) -> Path:
@@ -70,11 +72,15 @@ def project(config: RunConfig, rates: dict[int, Rates], cores: int) -> list[Stag
         rounds = math.ceil(episodes / b)
         individual_s = rounds * r.round_s
         last = s == len(stages) - 1
+        updates = round(rounds * b * r.updates_per_episode)
+        every = c.learner.idle_repair_every
         # every stage's end: T_m validation episodes and the idle-agent count's mode rollout (one EVAL_BATCH);
-        # the last stage's end also chooses on T_m episodes and tests on T_o
+        # the last stage's end also chooses on T_m episodes and tests on T_o; during training, one EVAL_BATCH per
+        # idle-repair check
         eval_episodes = EVAL_BATCH + c.evolution.validation_episodes + (c.evolution.test_episodes if last else 0)
+        eval_episodes += EVAL_BATCH * (updates // every if every else 0)
         out.append(StageCost(
-            s + 1, n, rounds * b, round(rounds * b * r.updates_per_episode), individual_s, individual_s * factor,
+            s + 1, n, rounds * b, updates, individual_s, individual_s * factor,
             eval_episodes * r.eval_s_per_episode * factor,
         ))  # fmt: skip
     return out
