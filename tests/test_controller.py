@@ -169,3 +169,21 @@ def test_an_individual_that_fell_back_to_its_stage_start_trains_the_whole_stage(
     assert played == [controller.record.stages[0].episodes] * 3 == [32] * 3  # not 16 for individual 0
     episodes = [point[0] for point in summary.curves[0]["individuals"][0]]
     assert episodes == [16, 32]  # the re-trained round replaces the lost one in the learning curve
+
+
+def test_idle_agent_repairs_made_during_a_stage_are_said_with_their_stage_and_individual(tmp_path, monkeypatch, capsys):
+    """``learner.idle_repair_every``: a copy made inside an individual's training reaches the progress lines."""
+    import numpy as np
+
+    from edpc_ray.individual import Individual
+
+    def ends_on_food(self, episodes, policy="mode", seed=None):  # agent 1 never on a food, agent 0 always
+        return np.array([1.0, 0.0] + [0.6] * (self.n_agents - 2))
+
+    monkeypatch.setattr(Individual, "ends_on_food", ends_on_food)
+    controller, _ = _controller(tmp_path, "learner.idle_repair_every=1", "evolution.population_size=1",
+                                "curriculum.stage_episodes=[48, 16]")  # fmt: skip
+    controller.run()
+    said = capsys.readouterr().out
+    assert "stage 1/2 N=3 ind 0: after " in said and "idle agent 1 <- copy of agent 0" in said
+    assert "stage 2/2 N=6 ind 0: after " in said
