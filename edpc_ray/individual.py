@@ -131,7 +131,8 @@ class Individual:
 
     def _train_rounds(self, rounds: int) -> TrainReport:
         tally = _Tally(self.n_agents, self.device, time.perf_counter(), self.updates)
-        every = self.learner_config.idle_repair_every
+        # attention variants only: an MLP agent's networks read the agents in index order, so a copy would not fit
+        every = self.learner_config.idle_repair_every if self.learner_config.attention else 0
         for _ in range(rounds):
             updates_before = self.updates
             episode = Episode(self.envs, self._exploring_policy())

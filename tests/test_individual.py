@@ -399,6 +399,9 @@ def test_idle_repair_checks_at_its_update_boundaries_and_copies_the_idle_agents(
     assert len({s for _, s in seen}) == len(seen)  # each boundary its own games
     assert report.repairs == tuple((u, 1, 0) for u, _ in seen)
     assert all(torch.equal(v, ind.agent_weights(0)[k]) for k, v in ind.agent_weights(1).items())
+    mlp = _individual(variant="r_maddpg", idle_repair_every=5)  # MLP networks read agents in index order: no copies
+    monkeypatch.setattr(mlp, "ends_on_food", ends_on_food)
+    assert mlp.train(48).repairs == () and mlp.updates >= 10
 
 
 def test_idle_repair_that_copies_nothing_leaves_training_unchanged() -> None:

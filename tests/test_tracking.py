@@ -36,6 +36,7 @@ def test_baseline_params_describe_the_run_it_was(tmp_path):
     for key in ("mutation", "mutation_prob", "parent_selection", "selection_alpha", "top_n", "pairing"):
         assert p[f"evolution.{key}"] == UNUSED, key
     assert p["learner.lr_nature"] == UNUSED and p["learner.variant"] == "maddpg"
+    assert p["learner.idle_repair_every"] == UNUSED  # MLP agents are never copied within a set
     assert p["evolution.test_episodes"] == "32"  # the final test applies to every run
 
 

@@ -172,7 +172,8 @@ class LearnerConfig(_Section):
         1000, ge=0,
         description="every this many updates of a stage, each idle agent (ending < 10 % of 256 noise-free games "
         "on a food, played by the mode) becomes a copy of the agent ending on one most often, if that one does in "
-        ">= half of them: reward-guided mutation inside one set (0: never; 1000 since 2026-12-22)",
+        ">= half of them: reward-guided mutation inside one set (0: never; 1000 since 2026-12-22). Attention "
+        "variants only (a_maddpg, ra_maddpg): an MLP agent's networks read the agents in index order",
     )  # fmt: skip
     replay_capacity: Int = Field(1_000_000, gt=0, description="transitions (joint steps of one game)")
     dtype: Dtype = Field(

@@ -67,6 +67,8 @@ def run_params(config: RunConfig) -> dict[str, str]:
     flat.update({f"evolution.{k}": UNUSED for k in unused})
     if not config.learner.nature:
         flat.update({f"learner.{k}": UNUSED for k in ("lr_nature", "nature_lambda", "nature_reward")})
+    if not config.learner.attention:  # the repair copies attention agents only (Individual._train_rounds)
+        flat["learner.idle_repair_every"] = UNUSED
     return {k: str(v)[:6000] for k, v in flat.items()}
 
 
