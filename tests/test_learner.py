@@ -268,11 +268,12 @@ def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:
     assert "upd@50%" in out and "fin/best" in out and "nearest food" in out
     assert "entropy" in out and "dead actions" in out and "  mode " in out
     assert "idle agents" in out
-    table = out.split("claimed  mode idle\n")[-1].strip().splitlines()
+    table = out.split("claimed  mode idle repairs\n")[-1].strip().splitlines()
     assert len(table) == 1 and table[0].split()[:2] == ["2", "0"]
-    nearest, claimed, mode = (float(x) for x in table[0].split()[-4:-1])  # fractions: random 0, scripted 1
+    nearest, claimed, mode = (float(x) for x in table[0].split()[-5:-2])  # fractions: random 0, scripted 1
     assert 0.2 < nearest < claimed <= 1.05 and -1 < mode < 1.05
-    assert table[0].split()[-1] in ("0", "1", "2")  # idle agents at the last check, of N = 2
+    assert table[0].split()[-2] in ("0", "1", "2")  # idle agents at the last check, of N = 2
+    assert table[0].split()[-1] == "0"  # no copies: --quick trains fewer updates than idle_repair_every
 
 
 def test_mode_validation_is_the_mode_score_and_the_share_of_games_an_agent_ends_on_a_food() -> None:

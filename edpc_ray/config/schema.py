@@ -88,8 +88,9 @@ class LearnerConfig(_Section):
     actor (``actor_gradient="greedy"``), and since 2026-12-22 epsilon-greedy exploration (``exploration_epsilon=0.1``)
     and the idle-agent repair (``idle_repair_every=1000``).
     Over six seeds at N = 3, sigma = 3 the greedy setting scores 0.68 of the way from random to scripted against the
-    MADDPG-style update's 0.59, and 0.74 with the exploration, ahead on five seeds and level on one (at N = 6 ahead on
-    both seeds run); an EDPC run on the greedy setting reached 0.72 at N = 6 against 0.62. It takes off later (~3,000
+    MADDPG-style update's 0.59, 0.74 with the exploration, ahead on five seeds and level on one (at N = 6 ahead on
+    both seeds run), and 0.81 with the repair too (N = 6: 0.74 over four seeds; sigma = 0: 0.83 at N = 3, 0.78 at
+    N = 6); an EDPC run on the greedy setting reached 0.72 at N = 6 against 0.62. It takes off later (~3,000
     updates to half way, against ~2,200). ``bootstrap="policy"`` with ``actor_gradient="gumbel"`` (and ``gamma=0.95``,
     no relations or embedding, ``exploration_epsilon=0``, ``idle_repair_every=0``) is MADDPG's own update.
     ``entropy_bonus``, ``entropy_target``, ``actor_warmup``, ``actor_delay``, ``actor_gradient="expected"`` and
