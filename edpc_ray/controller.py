@@ -26,7 +26,7 @@ import numpy as np
 
 from edpc_ray.config import RunConfig
 from edpc_ray.evolution import NonFiniteError, breed, choose_output, fitness
-from edpc_ray.individual import EVAL_BATCH, IDLE_ON_FOOD
+from edpc_ray.individual import EVAL_BATCH, IDLE_ON_FOOD, idle_agents
 from edpc_ray.population import Origin, Population
 from edpc_ray.seeding import derive_seed, numpy_rng
 from edpc_ray.storage import Storage
@@ -281,7 +281,7 @@ class Controller:
         no individual's streams), logged as ``validate/N<n>/ind<k>/idle_agents``. ``excluded`` individuals (non-finite
         weights) get none: their count would mean nothing."""
         shares = self.population.ends_on_food(EVAL_BATCH, derive_seed(self.config.seed, "on_food", stage_index))
-        idle = [[] if k in excluded else np.flatnonzero(s < IDLE_ON_FOOD).tolist() for k, s in enumerate(shares)]
+        idle = [[] if k in excluded else idle_agents(s) for k, s in enumerate(shares)]
         if self.log:
             self.log.idle_agents(stage_index, {k: len(agents) for k, agents in enumerate(idle) if k not in excluded})
         return idle

@@ -288,6 +288,12 @@ class Individual:
         self.envs._noise_rng.set_state(g["noise"])
 
 
+def idle_agents(on_food: np.ndarray) -> list[int]:
+    """The idle agents of a set, from each agent's share of games it ends on a food (``Individual.ends_on_food``):
+    those below ``IDLE_ON_FOOD``."""
+    return np.flatnonzero(np.asarray(on_food) < IDLE_ON_FOOD).tolist()
+
+
 def idle_repairs(on_food: np.ndarray) -> list[tuple[int, int]]:
     """(idle agent, source) pairs: each agent ending fewer than ``IDLE_ON_FOOD`` of the games on a food, paired
     with the agent ending on one most often (the lowest index among equals), if that share is at least
@@ -295,7 +301,7 @@ def idle_repairs(on_food: np.ndarray) -> list[tuple[int, int]]:
     src = int(np.argmax(on_food))
     if on_food[src] < REPAIR_SOURCE_ON_FOOD:
         return []
-    return [(int(k), src) for k in np.flatnonzero(on_food < IDLE_ON_FOOD)]
+    return [(k, src) for k in idle_agents(on_food)]
 
 
 def mean_of_made(losses: list[tuple[float, ...]], width: int = 3) -> np.ndarray:

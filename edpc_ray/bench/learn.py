@@ -38,7 +38,7 @@ import torch
 from edpc_ray.bench import machine_header
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import FoodCollection, GameConfig
-from edpc_ray.individual import IDLE_ON_FOOD, Individual
+from edpc_ray.individual import Individual, idle_agents
 
 DEFAULT_AGENTS, DEFAULT_SIGMAS = (3, 6), (0.0, 3.0)
 DEFAULT_UPDATES = {3: 8000, 6: 6000}  # per N; ~2x the updates to the best seen with the test settings (N = 3)
@@ -138,7 +138,7 @@ def learning_curve(
         s = score("learned")
         mode, on_food = mode_validation(ind, validation_episodes)
         entropy, probs = ind.learner.action_distribution(first_obs)
-        idle = int((on_food < IDLE_ON_FOOD).sum())
+        idle = len(idle_agents(on_food))
         check = Check(ind.updates, train_s, s, fraction_of(s, random, scripted), entropy.mean().item(),
                       int((probs < DEAD_ACTION_P).sum()), fraction_of(mode, random, scripted), idle,
                       repairs)  # fmt: skip
