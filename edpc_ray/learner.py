@@ -33,7 +33,7 @@ from torch import Tensor, nn
 
 from edpc_ray.config import LearnerConfig
 from edpc_ray.envs.food_collection import N_ACTIONS, EntityObs
-from edpc_ray.nets import build_networks, gumbel_noise, gumbel_softmax
+from edpc_ray.nets import build_networks, gumbel_noise, gumbel_softmax, observed
 from edpc_ray.replay import Batch
 
 ROLES = ("policy", "critic", "nature")
@@ -272,6 +272,7 @@ class AgentSetLearner(nn.Module):
         """One step of nature, critic and (when ``actor``) the policy, for all agents (eqs. 8-11), then the target
         networks. Without the policy's step its loss is nan."""
         nature_loss = nature_mean = float("nan")
+        batch = self.observed(batch)
         later, discount = self.chain_terms(batch)  # before the nature's step, as its r^ for step t is
         reward = batch.reward.transpose(0, 1)  # [N, M], the received (noisy) reward
         if self.nature is not None:
@@ -287,6 +288,17 @@ class AgentSetLearner(nn.Module):
         for _, online, target in self.roles():
             polyak_update(online, target, self.config.tau)
         return UpdateStats(critic_loss, actor_loss, nature_loss, q_mean, nature_mean)
+
+    def observed(self, batch: Batch) -> Batch:
+        """``batch`` with every observation's entity features computed once (``nets.observed``), for the
+        attention networks, which read each of them several times per update; MLP variants read it as it is."""
+        if not self.config.attention:
+            return batch
+        fr = self.config.food_relations
+        chain = batch.chain
+        if chain is not None:
+            chain = chain._replace(obs=observed(chain.obs, fr))
+        return batch._replace(obs=observed(batch.obs, fr), next_obs=observed(batch.next_obs, fr), chain=chain)
 
     def nature_step(self, batch: Batch) -> tuple[Tensor, float]:
         """Eq. 8: Nat_i fits the received reward, pushed down by lambda: MSE(r^, r~) + lambda mean(r^).

@@ -23,6 +23,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -38,7 +39,6 @@ DEFAULT_HEADS = 4
 # A layer with at most this many inputs takes its bias as one more input row: baddbmm first copies the broadcast
 # bias into its (large) output, a whole extra pass, where a ones column on a narrow input costs little.
 FOLD_BIAS_MAX_IN = 32
-BMM_MIN_AGENTS = 8  # eq. 13-15 over N agents: broadcast below, bmm from here (measured crossover, one thread)
 
 
 class StackedLinear(nn.Module):
@@ -111,12 +111,39 @@ def entity_features(obs: EntityObs, food_relations: bool = False) -> tuple[Tenso
     return foods, others
 
 
+class Observed(NamedTuple):
+    """An observation as the attention networks read it: its entities' features (``entity_features``) computed.
+
+    Leading [M, N] (every agent's observation), or [O, M] (each owner's own, ``_per_owner``). An update reads
+    each observation batch in several networks; ``observed`` once per batch spares each of them the features'
+    distances (at N = 12 with food relations, the [M, N, N-1, L] other-to-food distances).
+    """
+
+    self_: Tensor  # [..., 4]
+    foods: Tensor  # [..., L, 3 or 5]
+    others: Tensor  # [..., N-1, 5]
+
+
+def observed(obs: EntityObs | Observed, food_relations: bool) -> Observed:
+    """``obs`` with its entity features; an ``Observed`` is returned as it is (its food width is checked)."""
+    if isinstance(obs, Observed):
+        if obs.foods.shape[-1] != _food_features(food_relations):
+            raise ValueError(
+                f"an Observed with {obs.foods.shape[-1]} food features, the network reads "
+                f"{_food_features(food_relations)} (food_relations={food_relations})"
+            )
+        return obs
+    return Observed(obs.self_, *entity_features(obs, food_relations))
+
+
 def attend(q: Tensor, entities: Tensor, heads: int) -> Tensor:
     """Softmax attention pooling of entity features, the core of ``EntityAttention``.
 
     Args:
         q: [O, S, heads * F] queries (S any number of flattened samples).
-        entities: [S, E, F] seen by every owner, or [O, S, E, F] each owner its own.
+        entities: [S, E, F] seen by every owner, or [O, S, E, F] each owner its own; or [O, S / K, E, F] for
+            K consecutive queries per entity set (the critic's K candidate own actions of one sample see the
+            same entities: they are scored as K x heads queries, with no copy of the entities per candidate).
     Returns:
         [O, S, heads * F]: per head, sum_e softmax_e(q_h . x_e / sqrt F) x_e (zeros when E = 0).
 
@@ -138,9 +165,13 @@ def attend(q: Tensor, entities: Tensor, heads: int) -> Tensor:
         weights = torch.softmax(torch.bmm(scaled, keys), 1)  # [S, E, O*heads]
         pooled = torch.bmm(x.transpose(1, 2), weights)  # [S, F, O*heads]
         return pooled.view(samples, features, owners, heads).permute(2, 0, 3, 1).reshape(q.shape)
-    keys = q4.reshape(owners * samples, heads, features).transpose(1, 2)  # [O*S, F, heads]
-    weights = torch.softmax(torch.bmm(scaled, keys), 1)  # [O*S, E, heads]
-    pooled = torch.bmm(x.transpose(1, 2), weights)  # [O*S, F, heads]
+    sets = entities.shape[1]  # entity sets per owner: S, or S / K with K queries each
+    if samples % sets:
+        raise ValueError(f"attend: {samples} queries per owner do not split evenly over {sets} entity sets")
+    group = samples // sets * heads  # queries per entity set
+    keys = q4.reshape(owners * sets, group, features).transpose(1, 2)  # [O*S, F, K*heads]
+    weights = torch.softmax(torch.bmm(scaled, keys), 1)  # [O*S, E, K*heads]
+    pooled = torch.bmm(x.transpose(1, 2), weights)  # [O*S, F, K*heads]
     return pooled.transpose(1, 2).reshape(q.shape)
 
 
@@ -240,9 +271,9 @@ def _food_features(food_relations: bool) -> int:
     return FOOD_RELATION_FEATURES if food_relations else FOOD_FEATURES
 
 
-def _per_owner(obs: EntityObs, owner_agents: Tensor) -> EntityObs:
-    """[M, N, ...] observations -> [O, M, ...] of each owner's own agent."""
-    return EntityObs(*(x.index_select(1, owner_agents).transpose(0, 1) for x in obs))
+def _per_owner(obs: EntityObs | Observed, owner_agents: Tensor) -> EntityObs | Observed:
+    """[M, N, ...] observations -> [O, M, ...] of each owner's own agent (of the same type)."""
+    return type(obs)(*(x.index_select(1, owner_agents).transpose(0, 1) for x in obs))
 
 
 class AttentionPolicy(nn.Module):
@@ -258,17 +289,16 @@ class AttentionPolicy(nn.Module):
                                   entity_embed=entity_embed, generator=generator)  # fmt: skip
         self.head = StackedLinear(owners, hidden, N_ACTIONS, generator=generator)
 
-    def forward(self, obs: EntityObs, owner_agents: Tensor) -> Tensor:
+    def forward(self, obs: EntityObs | Observed, owner_agents: Tensor) -> Tensor:
         """obs with leading [M, N] -> logits [O, M, 5] of owner o acting as agent owner_agents[o]."""
-        own = _per_owner(obs, owner_agents)
-        foods, others = entity_features(own, self.food_relations)
-        return self.head(self.encoder(own.self_, foods, others))
+        own = _per_owner(observed(obs, self.food_relations), owner_agents)
+        return self.head(self.encoder(own.self_, own.foods, own.others))
 
 
 class Critic(nn.Module):
     """What both critics share: Q_i at every one-hot own action, through ``forward``'s own_actions."""
 
-    def own_action_values(self, obs: EntityObs, actions: Tensor, owner_agents: Tensor) -> Tensor:
+    def own_action_values(self, obs: EntityObs | Observed, actions: Tensor, owner_agents: Tensor) -> Tensor:
         """Q_i with owner o's own action replaced by each of the 5 one-hot actions: [O, M, 5] (the input of
         ``actor_gradient="expected"``): ``forward`` with own_actions [O, M, 5, 5], the 5 candidates per sample."""
         eye = torch.eye(N_ACTIONS, device=actions.device, dtype=actions.dtype)
@@ -303,7 +333,7 @@ class AttentionCritic(Critic):
         self.f2a, self.f2b = layer(2 * hidden, hidden), layer(hidden, 1)
 
     def forward(
-        self, obs: EntityObs, actions: Tensor, owner_agents: Tensor, own_actions: Tensor | None = None
+        self, obs: EntityObs | Observed, actions: Tensor, owner_agents: Tensor, own_actions: Tensor | None = None
     ) -> Tensor:
         """obs [M, N, ...], actions [M, N, 5] -> [O, M].
 
@@ -313,23 +343,24 @@ class AttentionCritic(Critic):
         others' tokens are encoded without an autograd graph unless a critic parameter requires a gradient.
         own_actions [O, M, K, 5] are K candidates per sample -> [O, M, K]: the others' tokens are encoded once.
         """
-        foods, others = entity_features(obs, self.food_relations)
+        obs = observed(obs, self.food_relations)
         self_in = torch.cat([obs.self_, actions], -1)  # [M, N, 9]
         enc = self.encoder
         track = own_actions is None or any(p.requires_grad for p in self.parameters())
         with torch.set_grad_enabled(torch.is_grad_enabled() and track):
-            h = enc.encode(enc.self_embed.shared(self_in), foods, others)  # [O, M, N, H]
+            h = enc.encode(enc.self_embed.shared(self_in), obs.foods, obs.others)  # [O, M, N, H]
         if own_actions is None:
             index = owner_agents.view(-1, 1, 1, 1).expand(-1, h.shape[1], 1, h.shape[-1])
             h_own = h.gather(2, index).squeeze(2)  # [O, M, H]
         else:
             own = _per_owner(obs, owner_agents)
-            own_foods, own_others = entity_features(own, self.food_relations)
-            own_self = own.self_
             if own_actions.dim() == 4:  # K candidates: K own tokens per sample, [O, M, K, H]
-                k = own_actions.shape[2]
-                own_self, own_foods, own_others = (_per_candidate(x, k) for x in (own_self, own_foods, own_others))
-            h_own = enc(torch.cat([own_self, own_actions], -1), own_foods, own_others)
+                owners, m, k = own_actions.shape[:3]
+                self_in = torch.cat([_per_candidate(own.self_, k), own_actions], -1).view(owners, m * k, -1)
+                # the K tokens of a sample see the same entities: attention scores them as K x heads queries
+                h_own = enc(self_in, own.foods, own.others).view(owners, m, k, -1)
+            else:
+                h_own = enc(torch.cat([own.self_, own_actions], -1), own.foods, own.others)
         return self.head(h, h_own, owner_agents)
 
     def head(self, h: Tensor, h_own: Tensor, owner_agents: Tensor) -> Tensor:
@@ -354,15 +385,11 @@ class AttentionCritic(Critic):
             # b_l . u_i, which is the same for every j and cancels in the softmax of eq. 14
             g = torch.bmm(self.w_h(h_own), self.w_l.weight.transpose(1, 2))  # [O, M, H]
             is_own = F.one_hot(owner_agents, n).bool().view(owners, 1, n)
-            if n < BMM_MIN_AGENTS:  # broadcast: batched 1 x H matvecs are slow as bmm for few agents
-                scores = (h * g.unsqueeze(2)).sum(-1)  # [O, M, N]
-                alpha = torch.softmax(scores.masked_fill(is_own, float("-inf")), -1)  # eq. 14, over j != i
-                v = (alpha.unsqueeze(-1) * h).sum(2)  # eq. 13
-            else:
-                flat = h.reshape(owners * m, n, hidden)
-                scores = torch.bmm(flat, g.reshape(owners * m, hidden, 1)).view(owners, m, n)
-                alpha = torch.softmax(scores.masked_fill(is_own, float("-inf")), -1)
-                v = torch.bmm(alpha.view(owners * m, 1, n), flat).view(owners, m, hidden)
+            # broadcast products, not batched 1 x H matvecs: as bmm, their backward is a batch of outer products,
+            # 2-3x slower at N = 6-24 (2026-12-22, AMD EPYC, one thread; forward and backward)
+            scores = (h * g.unsqueeze(2)).sum(-1)  # [O, M, N]
+            alpha = torch.softmax(scores.masked_fill(is_own, float("-inf")), -1)  # eq. 14, over j != i
+            v = (alpha.unsqueeze(-1) * h).sum(2)  # eq. 13
         else:
             v = torch.zeros_like(h_own)
         return self._output(h_own, v)

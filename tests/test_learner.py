@@ -439,12 +439,14 @@ def test_per_agent_loop_reference_is_the_same_update(
                 torch.testing.assert_close(q[0], p[k], atol=2e-4, rtol=1e-5, msg=f"agent {k} {role}/{name}")
 
 
-@pytest.mark.parametrize("variant", ["ra_maddpg", "r_maddpg"])
+@pytest.mark.parametrize(("variant", "critic_embed"), [("ra_maddpg", False), ("ra_maddpg", True), ("r_maddpg", False)])
 @pytest.mark.parametrize("n_agents", [1, 3, 9])
-def test_own_action_values_are_q_at_each_one_hot_own_action(variant: str, n_agents: int) -> None:
+def test_own_action_values_are_q_at_each_one_hot_own_action(variant: str, critic_embed: bool, n_agents: int) -> None:
     """Column a of own_action_values is the critic with every owner's own action replaced by one-hot a (the
-    actor update's own_actions path), at N = 1 (no others), below and above the head's bmm crossover."""
-    config = LearnerConfig(variant=variant, hidden=16, food_relations=True, dtype="float32")
+    actor update's own_actions path), at N = 1 (no others) and more; the 5 candidate tokens of a sample share
+    its entities (and, with ``critic_embed``, their embedding)."""
+    config = LearnerConfig(variant=variant, hidden=16, food_relations=True, entity_embed_critic=critic_embed,
+                           dtype="float32")  # fmt: skip
     learner = AgentSetLearner(config, n_agents, n_agents,
                               torch.Generator().manual_seed(0), torch.device("cpu"),
                               init_generator=torch.Generator().manual_seed(1))  # fmt: skip

@@ -18,9 +18,11 @@ from edpc_ray.nets import (
     MLPCritic,
     MLPPolicy,
     ObsEncoder,
+    Observed,
     StackedLinear,
     entity_features,
     epsilon_actions,
+    observed,
     owner_slice,
 )
 
@@ -187,7 +189,7 @@ def test_attention_critic_matches_eqs_12_to_15() -> None:
             torch.testing.assert_close(q[i, m], _lin(critic.f2b, i, hidden)[0], atol=TOL, rtol=TOL)
 
 
-@pytest.mark.parametrize("n_agents", [2, 9])  # both sides of BMM_MIN_AGENTS
+@pytest.mark.parametrize("n_agents", [2, 9])
 def test_attention_critic_any_agent_count(n_agents: int) -> None:
     """One critic (no N-dependent weight) on games of different N; owner o may act as any agent."""
     critic = AttentionCritic(3, HIDDEN, HEADS, generator=_init())
@@ -239,6 +241,21 @@ def test_single_agent_game_has_no_other_context() -> None:
     obs = _obs(1, 2)
     assert critic(obs, _actions((SAMPLES, 1)), torch.tensor([0])).shape == (1, SAMPLES)
     assert policy(obs, torch.tensor([0])).shape == (1, SAMPLES, 5)
+
+
+def test_observed_computes_the_features_once_and_checks_their_width() -> None:
+    """Networks read an ``Observed`` (features computed once per batch, as the learner's update does) exactly as
+    the raw observation; one built for the other food-feature width is refused."""
+    obs, actions = _obs(), _actions((SAMPLES, N_AGENTS))
+    owners = torch.arange(N_AGENTS)
+    for kind in ("rich_policy", "rich_critic", "attention_critic"):
+        net = _networks(kind)
+        seen = observed(obs, net.food_relations)
+        assert isinstance(seen, Observed) and observed(seen, net.food_relations) is seen
+        args = () if "policy" in kind else (actions,)
+        torch.testing.assert_close(net(seen, *args, owners), net(obs, *args, owners), atol=0, rtol=0)
+    with pytest.raises(ValueError, match="food_relations=False"):
+        _networks("attention_policy")(observed(obs, True), owners)
 
 
 def test_owner_slice_copies() -> None:
