@@ -14,8 +14,9 @@ Where the time goes (one CPU thread): the critic encodes O x M x N (o_j, a_j) to
 output layer of the encoder is ~70 % of the multiply-adds. The layouts below keep the rest cheap: the food and
 agent queries are one matmul, the entity attention of shared entities puts owners x heads on the innermost axis
 (softmax over a strided axis vectorises, a softmax over 3-23 innermost entries does not), eq. 15's bilinear score
-is a dot product with W_l^T W_h h_ii (no H x H layer per token), and the actor update encodes only each owner's
-own token with gradients.
+is a dot product with W_l^T W_h h_ii (no H x H layer per token), the actor update encodes only each owner's
+own token with gradients, the 5 candidate own tokens of a sample (Q at each one-hot own action) attend over one
+copy of its entities, and an update computes each observation batch's entity features once (``Observed``).
 """
 
 from __future__ import annotations
