@@ -292,7 +292,10 @@ class AttentionPolicy(nn.Module):
 
     def forward(self, obs: EntityObs | Observed, owner_agents: Tensor) -> Tensor:
         """obs with leading [M, N] -> logits [O, M, 5] of owner o acting as agent owner_agents[o]."""
-        own = _per_owner(observed(obs, self.food_relations), owner_agents)
+        if isinstance(obs, Observed):
+            own = _per_owner(observed(obs, self.food_relations), owner_agents)  # (its food width checked)
+        else:  # each owner's own observation first: the features of agents no owner plays are never computed
+            own = observed(_per_owner(obs, owner_agents), self.food_relations)
         return self.head(self.encoder(own.self_, own.foods, own.others))
 
 

@@ -254,6 +254,12 @@ def test_observed_computes_the_features_once_and_checks_their_width() -> None:
         assert isinstance(seen, Observed) and observed(seen, net.food_relations) is seen
         args = () if "policy" in kind else (actions,)
         torch.testing.assert_close(net(seen, *args, owners), net(obs, *args, owners), atol=0, rtol=0)
+    # one owner (as the per-agent loop plays): a raw observation gives its features for that agent alone
+    policy = _networks("rich_policy")
+    single, me = owner_slice(policy, [2]), torch.tensor([2])
+    seen = observed(obs, policy.food_relations)
+    torch.testing.assert_close(single(obs, me), single(seen, me), atol=0, rtol=0)
+    torch.testing.assert_close(single(obs, me)[0], policy(obs, owners)[2])
     with pytest.raises(ValueError, match="food_relations=False"):
         _networks("attention_policy")(observed(obs, True), owners)
 

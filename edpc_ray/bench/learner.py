@@ -304,18 +304,23 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)  # the targets are per thread
     try:
         peak_size = 256 if args.quick else 2048
-        peak_fp32 = matmul_peak(peak_size, torch.float32)
+        # the fp32 peak is measured before and after the rows and the higher kept: on a shared machine a
+        # stretch of load during one measurement would otherwise lower the peak and inflate every share
+        peak_before = matmul_peak(peak_size, torch.float32, repeats=5)
         peak_bf16 = matmul_peak(peak_size // 2, torch.bfloat16, repeats=1 if args.quick else 2)
         rows = []
         for n in args.agents:
             rows += measure(n, args.batch, configs, args.seconds, args.repeats, loop=not args.no_loop)
             print(f"  measured N={n}", flush=True)
+        peak_after = matmul_peak(peak_size, torch.float32, repeats=5)
+        peak_fp32 = max(peak_before, peak_after)
     finally:
         torch.set_num_threads(threads)
     print(machine_header("learner", threads=1))
     print(f"{args.variant}, hidden {args.hidden}, stacked update in {'/'.join(args.dtypes)} autocast, per-agent "
           f"loop in fp32; best of {args.repeats} x >= {args.seconds} s; matmul peak "
-          f"fp32 {peak_fp32:.1f} GFLOP/s, bf16 {peak_bf16:.1f} GFLOP/s")  # fmt: skip
+          f"fp32 {peak_fp32:.1f} GFLOP/s (the higher of {peak_before:.1f} before and {peak_after:.1f} after the "
+          f"rows), bf16 {peak_bf16:.1f} GFLOP/s")  # fmt: skip
     print(format_table(rows, peak_fp32, peak_bf16))
     for summary in (target_summary(rows, peak_fp32), bf16_summary(rows)):
         if summary:
