@@ -20,6 +20,7 @@ from edpc_ray.nets import (
     ObsEncoder,
     Observed,
     StackedLinear,
+    attend,
     entity_features,
     epsilon_actions,
     observed,
@@ -231,6 +232,19 @@ def test_rich_networks_any_agent_count(n_agents: int) -> None:
     for o in range(3):
         q_o = owner_slice(critic, [o])(obs, actions, owner_agents[o : o + 1])
         torch.testing.assert_close(q_o[0], q[o], atol=TOL, rtol=TOL)
+
+
+def test_attend_shares_one_entity_set_among_consecutive_queries() -> None:
+    """K consecutive queries over one [O, S, E, F] entity set (the critic's candidate own tokens) attend exactly
+    as over K copies of it; a query count that does not split over the sets is refused."""
+    g = torch.Generator().manual_seed(0)
+    owners, sets, k, entities, features, heads = 2, 3, 5, 4, 6, 2
+    q = torch.randn(owners, sets * k, heads * features, generator=g)
+    x = torch.randn(owners, sets, entities, features, generator=g)
+    copies = x.repeat_interleave(k, dim=1)  # [O, S * K, E, F]
+    torch.testing.assert_close(attend(q, x, heads), attend(q, copies, heads))
+    with pytest.raises(ValueError, match="do not split evenly"):
+        attend(q[:, :-1], x, heads)
 
 
 def test_single_agent_game_has_no_other_context() -> None:
