@@ -56,20 +56,21 @@ class StackedLinear(nn.Module):
         self.weight = nn.Parameter(weight)
         self.bias = nn.Parameter(torch.empty(owners, out_features).uniform_(-bound, bound, generator=generator))
 
-    def forward(self, x: Tensor) -> Tensor:
-        """x [O, M, in] -> [O, M, out], or [O, ..., in] of any middle shape."""
+    def forward(self, x: Tensor, relu: bool = False) -> Tensor:
+        """x [O, M, in] -> [O, M, out], or [O, ..., in] of any middle shape; ``relu``: relu(x W + b)."""
         shape = x.shape
-        y = self._matmul(x if x.dim() == 3 else x.reshape(shape[0], -1, shape[-1]))
+        y = _relu_base(self._matmul(x if x.dim() == 3 else x.reshape(shape[0], -1, shape[-1])), relu)
         return y if x.dim() == 3 else y.reshape(*shape[:-1], -1)  # 3-d: not a view, an in-place relu stays cheap
 
-    def shared(self, x: Tensor) -> Tensor:
-        """x [..., in], the same input for every owner -> [O, ..., out].
+    def shared(self, x: Tensor, relu: bool = False) -> Tensor:
+        """x [..., in], the same input for every owner -> [O, ..., out]; ``relu``: relu(x W + b).
 
         The input is broadcast over owners (stride 0): the output comes out owner-major, with no transpose copy
         of the (large) output as a wide [in, O * out] matmul would need.
         """
         owners = self.weight.shape[0]
-        return self._matmul(x.reshape(1, -1, x.shape[-1]), owners).reshape(owners, *x.shape[:-1], -1)
+        y = _relu_base(self._matmul(x.reshape(1, -1, x.shape[-1]), owners), relu)
+        return y.reshape(owners, *x.shape[:-1], -1)
 
     def _matmul(self, flat: Tensor, owners: int | None = None) -> Tensor:
         """[O, M, in] (or [1, M, in] broadcast to ``owners``) -> [O, M, out]; a narrow input takes the bias as
@@ -83,6 +84,12 @@ class StackedLinear(nn.Module):
     def _weight_with_bias(self) -> Tensor:
         """[O, in + 1, out]: the bias as the weight row of a constant-1 input."""
         return torch.cat([self.weight, self.bias.unsqueeze(1)], 1)
+
+
+def _relu_base(y: Tensor, relu: bool) -> Tensor:
+    """relu in place on a layer's output before any reshape: in place on a view of it instead, autograd would copy
+    the whole gradient twice in the backward pass (CopySlices: a clone, then a copy into the slice)."""
+    return F.relu(y, inplace=True) if relu else y
 
 
 def _with_ones(x: Tensor) -> Tensor:
@@ -200,8 +207,8 @@ class EntityAttention(nn.Module):
         if self.embed is None:
             return entities
         if entities.dim() == 3:
-            return F.relu(self.embed.shared(entities), inplace=True)
-        return F.relu(self.embed(entities), inplace=True)
+            return self.embed.shared(entities, relu=True)
+        return self.embed(entities, relu=True)
 
     def forward(self, embedding: Tensor, entities: Tensor) -> Tensor:
         """embedding [O, *S, H]; entities [O, *S, E, F] (each owner its own) or [*S, E, F] (seen by every
@@ -240,13 +247,13 @@ class ObsEncoder(nn.Module):
 
     def forward(self, self_in: Tensor, foods: Tensor, others: Tensor) -> Tensor:
         """Each owner its own input: self_in [O, *S, 4 + extra], foods [O, *S, L, 3], others [O, *S, N-1, 5]."""
-        return self.encode(self.self_embed(self_in), foods, others)
+        return self.encode(self.self_embed(self_in, relu=True), foods, others)
 
-    def encode(self, self_pre: Tensor, foods: Tensor, others: Tensor) -> Tensor:
-        """From the self embedding's pre-activation [O, *S, H] (consumed: relu'd in place); entities
-        [O, *S, E, F] or shared [*S, E, F] -> [O, *S, H]."""
-        owners, hidden = self_pre.shape[0], self_pre.shape[-1]
-        s = F.relu(self_pre.reshape(owners, -1, hidden), inplace=True)  # [O, S, H]
+    def encode(self, self_embedding: Tensor, foods: Tensor, others: Tensor) -> Tensor:
+        """From the self embedding relu(self_embed(.)) [O, *S, H]; entities [O, *S, E, F] or shared [*S, E, F]
+        -> [O, *S, H]."""
+        owners, hidden = self_embedding.shape[0], self_embedding.shape[-1]
+        s = self_embedding.reshape(owners, -1, hidden)  # [O, S, H]
         fa, oa = self.food_attention, self.other_attention
         # both attentions' queries in one matmul: [O, S, heads * (3 + 5)]
         q = torch.baddbmm(
@@ -262,10 +269,10 @@ class ObsEncoder(nn.Module):
         ):
             if entities.shape[-2] == 0:  # a game of one agent has no others: a zero context adds nothing
                 continue
-            pooled = attend(q_part, attention.keys(_flat_entities(entities, self_pre.dim())), attention.heads)
+            pooled = attend(q_part, attention.keys(_flat_entities(entities, self_embedding.dim())), attention.heads)
             context = F.relu(attention.value(pooled), inplace=True)  # autocast does not cover in-place ops:
             out.baddbmm_(context.to(out.dtype), w[:, k * hidden : (k + 1) * hidden].to(out.dtype))  # cast here
-        return F.relu(out, inplace=True).reshape(self_pre.shape)
+        return F.relu(out, inplace=True).reshape(self_embedding.shape)
 
 
 def _food_features(food_relations: bool) -> int:
@@ -352,7 +359,7 @@ class AttentionCritic(Critic):
         enc = self.encoder
         track = own_actions is None or any(p.requires_grad for p in self.parameters())
         with torch.set_grad_enabled(torch.is_grad_enabled() and track):
-            h = enc.encode(enc.self_embed.shared(self_in), obs.foods, obs.others)  # [O, M, N, H]
+            h = enc.encode(enc.self_embed.shared(self_in, relu=True), obs.foods, obs.others)  # [O, M, N, H]
         if own_actions is None:
             index = owner_agents.view(-1, 1, 1, 1).expand(-1, h.shape[1], 1, h.shape[-1])
             h_own = h.gather(2, index).squeeze(2)  # [O, M, H]

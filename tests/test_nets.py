@@ -234,6 +234,29 @@ def test_rich_networks_any_agent_count(n_agents: int) -> None:
         torch.testing.assert_close(q_o[0], q[o], atol=TOL, rtol=TOL)
 
 
+def _backward_nodes(output: Tensor) -> set[str]:
+    """The names of every autograd node ``output`` depends on."""
+    seen, names, stack = set(), set(), [output.grad_fn]
+    while stack:
+        node = stack.pop()
+        if node is None or node in seen:
+            continue
+        seen.add(node)
+        names.add(type(node).__name__)
+        stack.extend(next_node for next_node, _ in node.next_functions)
+    return names
+
+
+@pytest.mark.parametrize("kind", ["attention_policy", "attention_critic", "rich_policy", "rich_critic"])
+def test_no_in_place_op_on_a_view_in_the_backward_graph(kind: str) -> None:
+    """The attention networks relu their layers in place on the layers' own outputs, never on a reshaped view of
+    them: autograd would then copy the whole gradient twice (CopySlices), ~2 % of an update at N = 12 (measured with torch.profiler)."""
+    net = _networks(kind)
+    for own_actions in (None, _actions((N_AGENTS, SAMPLES, 5)) if "critic" in kind else None):
+        names = _backward_nodes(_run(net, torch.arange(N_AGENTS), own_actions).sum())
+        assert "CopySlices" not in names and "ReluBackward0" in names
+
+
 def test_attend_shares_one_entity_set_among_consecutive_queries() -> None:
     """K consecutive queries over one [O, S, E, F] entity set (the critic's candidate own tokens) attend exactly
     as over K copies of it; a query count that does not split over the sets is refused."""
