@@ -252,9 +252,17 @@ def test_bench_learner_judges_the_peak_share_by_the_cpus_kind() -> None:
     avx512, avx2 = frozenset({"avx2", "avx512f"}), frozenset({"avx2", "fma"})
     assert (target_peak_fraction(avx512), target_peak_fraction(avx2)) == (0.40, 0.60)
     row = Row(12, 1024, "float32", 1.0, 0.5, 50.0, 50.0, 0.5)  # 50 GFLOP/s = 50 % of a 100 GFLOP/s peak
-    assert target_summary([row], 100.0, avx512).endswith("target on a CPU with AVX-512 40%: met)")
-    assert target_summary([row], 100.0, avx2).endswith("target on a CPU without AVX-512 60%: MISSED)")
+    targets, ceiling = target_summary([row], 100.0, avx512).splitlines()
+    assert targets.endswith("target on a CPU with AVX-512 40%: met)")
+    assert target_summary([row], 100.0, avx2).splitlines()[0].endswith("target on a CPU without AVX-512 60%: MISSED)")
     assert target_summary([row._replace(n_agents=6)], 100.0, avx2) is None
+    # half the op time in matmuls: the matmuls alone run at 100 GFLOP/s, all of the peak; a quarter: 200
+    assert "alone run at 100.0 GFLOP/s = 100% of the peak" in ceiling
+    assert ceiling.endswith("within that ceiling: it needs 40% of the op time in matmuls, 50% now")
+    assert "(50% of its op time now)" in ceiling
+    slow = target_summary([row._replace(stacked_updates_per_s=0.5, matmul_share=0.8)], 100.0, avx2)
+    assert slow.endswith("= 31% of the peak, what the update would reach with no time outside matmuls (20% of its "
+                         "op time now); the target is ABOVE that ceiling")  # fmt: skip
 
 
 def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:

@@ -250,7 +250,7 @@ def _backward_nodes(output: Tensor) -> set[str]:
 @pytest.mark.parametrize("kind", ["attention_policy", "attention_critic", "rich_policy", "rich_critic"])
 def test_no_in_place_op_on_a_view_in_the_backward_graph(kind: str) -> None:
     """The attention networks relu their layers in place on the layers' own outputs, never on a reshaped view of
-    them: autograd would then copy the whole gradient twice (CopySlices), ~2 % of an update at N = 12 (measured with torch.profiler)."""
+    them: autograd would then copy the whole gradient twice (CopySlices), ~2 % of an update's op time at N = 12."""
     net = _networks(kind)
     for own_actions in (None, _actions((N_AGENTS, SAMPLES, 5)) if "critic" in kind else None):
         names = _backward_nodes(_run(net, torch.arange(N_AGENTS), own_actions).sum())

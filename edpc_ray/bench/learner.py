@@ -67,6 +67,13 @@ class Row(NamedTuple):
     def gflops(self) -> float:
         return self.stacked_gflop * self.stacked_updates_per_s
 
+    @property
+    def matmul_gflops(self) -> float:
+        """The rate of the update's own matmul kernels: its GFLOP over its time in matmuls alone, the rate the
+        whole update would reach if every op outside matmuls took no time (an upper bound: the profiler's
+        per-op overhead falls mostly on the many small ops outside, so the share in matmuls reads low)."""
+        return self.gflops / self.matmul_share if self.matmul_share > 0 else float("nan")
+
 
 def synthetic_batch(n_agents: int, n_foods: int, batch_size: int, seed: int = 0) -> Batch:
     """A replay-like batch of random game states (observations derive from states, as in ``Replay``)."""
@@ -267,11 +274,17 @@ def target_summary(rows: list[Row], peak_fp32: float, flags: frozenset[str] | No
     target = target_peak_fraction(flags)
     ratio_ok, peak_ok = r.ratio >= TARGET_RATIO, r.gflops >= target * peak_fp32
     kind = "with" if target == TARGET_PEAK_AVX512 else "without"
+    ceiling = r.matmul_gflops / peak_fp32
     return (
         f"targets at N={TARGET_AGENTS}, batch {r.batch_size}: {r.ratio:.2f}x the per-agent loop (target "
         f"{TARGET_RATIO:.0f}x: {'met' if ratio_ok else 'MISSED'}), {100 * r.gflops / peak_fp32:.0f}% of the fp32 "
-        f"matmul peak (target on a CPU {kind} AVX-512 {100 * target:.0f}%: {'met' if peak_ok else 'MISSED'})"
-    )
+        f"matmul peak (target on a CPU {kind} AVX-512 {100 * target:.0f}%: {'met' if peak_ok else 'MISSED'})\n"
+        f"ceiling: the update's matmul kernels alone run at {r.matmul_gflops:.1f} GFLOP/s = {100 * ceiling:.0f}% "
+        f"of the peak, what the update would reach with no time outside matmuls "
+        f"({100 * (1 - r.matmul_share):.0f}% of its op time now); the target is "
+        + (f"within that ceiling: it needs {100 * target / ceiling:.0f}% of the op time in matmuls, "
+           f"{100 * r.matmul_share:.0f}% now" if ceiling >= target else "ABOVE that ceiling")
+    )  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
