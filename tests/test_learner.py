@@ -284,6 +284,15 @@ def test_bench_learn_runs_quick(capsys: pytest.CaptureFixture[str]) -> None:
     assert table[0].split()[-1] == "0"  # no copies: --quick trains fewer updates than idle_repair_every
 
 
+def test_bench_learn_keeps_every_set_flag(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--set a=1 --set b=2`` applies both, as ``--set a=1 b=2`` does (a repeated flag once replaced the earlier)."""
+    from edpc_ray.bench import learn as bench_learn
+
+    assert bench_learn.main(["--quick", "--set", "tau=0.02", "--set", "gamma=0.8", "lr_decay_start=7"]) == 0
+    learner_line = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("learner:"))
+    assert "gamma=0.8 tau=0.02" in learner_line and "lr_decay_start=7 " in learner_line
+
+
 def test_mode_validation_is_the_mode_score_and_the_share_of_games_an_agent_ends_on_a_food() -> None:
     """With every agent holding still ('no force' from the start, zero initial velocity) an agent ends on a food in
     the validation games where it starts within the occupancy distance of one (but for the few games where two

@@ -248,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--seeds", type=int, nargs="+", help="train every cell once per seed; ends with a summary")
     parser.add_argument("--jobs", type=int, default=1, help="with --seeds: seeds trained at a time (processes)")
-    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="learner overrides")
+    parser.add_argument("--set", nargs="+", action="extend", default=[], metavar="FIELD=VALUE",
+                        help="learner overrides (several after one --set, or --set repeated)")  # fmt: skip
     parser.add_argument("--quick", action="store_true", help="smoke run: N = 2, tiny networks, seconds")
     args = parser.parse_args(argv)
     overrides = parse_overrides(args.set)
