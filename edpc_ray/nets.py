@@ -60,7 +60,7 @@ class StackedLinear(nn.Module):
         """x [O, M, in] -> [O, M, out], or [O, ..., in] of any middle shape; ``relu``: relu(x W + b)."""
         shape = x.shape
         y = _relu_base(self._matmul(x if x.dim() == 3 else x.reshape(shape[0], -1, shape[-1])), relu)
-        return y if x.dim() == 3 else y.reshape(*shape[:-1], -1)  # 3-d: not a view, an in-place relu stays cheap
+        return y if x.dim() == 3 else y.reshape(*shape[:-1], -1)
 
     def shared(self, x: Tensor, relu: bool = False) -> Tensor:
         """x [..., in], the same input for every owner -> [O, ..., out]; ``relu``: relu(x W + b).
@@ -270,7 +270,7 @@ class ObsEncoder(nn.Module):
             if entities.shape[-2] == 0:  # a game of one agent has no others: a zero context adds nothing
                 continue
             pooled = attend(q_part, attention.keys(_flat_entities(entities, self_embedding.dim())), attention.heads)
-            context = F.relu(attention.value(pooled), inplace=True)  # autocast does not cover in-place ops:
+            context = attention.value(pooled, relu=True)  # autocast does not cover in-place ops:
             out.baddbmm_(context.to(out.dtype), w[:, k * hidden : (k + 1) * hidden].to(out.dtype))  # cast here
         return F.relu(out, inplace=True).reshape(self_embedding.shape)
 

@@ -256,7 +256,7 @@ def test_bench_learner_judges_the_peak_share_by_the_cpus_kind() -> None:
     assert targets.endswith("target on a CPU with AVX-512 40%: met)")
     assert target_summary([row], 100.0, avx2).splitlines()[0].endswith("target on a CPU without AVX-512 60%: MISSED)")
     assert target_summary([row._replace(n_agents=6)], 100.0, avx2) is None
-    # half the op time in matmuls: the matmuls alone run at 100 GFLOP/s, all of the peak; a quarter: 200
+    # half the op time in matmuls: the matmuls alone run at 100 GFLOP/s, all of the peak
     assert "alone run at 100.0 GFLOP/s = 100% of the peak" in ceiling
     assert ceiling.endswith("within that ceiling: it needs 40% of the op time in matmuls, 50% now")
     assert "(50% of its op time now)" in ceiling
