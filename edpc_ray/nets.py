@@ -49,12 +49,23 @@ class StackedLinear(nn.Module):
     module takes one and passes it down, drawing in construction order, so no weight depends on global RNG state.
     """
 
-    def __init__(self, owners: int, in_features: int, out_features: int, *, generator: torch.Generator) -> None:
+    def __init__(
+        self, owners: int, in_features: int, out_features: int, *, generator: torch.Generator,
+        input_grid: tuple[int, int] | None = None, output_grid: tuple[int, int] | None = None,
+    ) -> None:  # fmt: skip
         super().__init__()
         bound = 1.0 / math.sqrt(in_features)
         weight = torch.empty(owners, in_features, out_features).uniform_(-bound, bound, generator=generator)
         self.weight = nn.Parameter(weight)
         self.bias = nn.Parameter(torch.empty(owners, out_features).uniform_(-bound, bound, generator=generator))
+        # a grid (a, b): the weight's rows (input_grid) or columns and bias (output_grid) are indexed (i, j), i < a,
+        # j < b, while the input arrives, or the output leaves, indexed (j, i). Attention's query and value
+        # layers: their weights are per head, (head, feature), and attention runs feature-major (``attend``); the
+        # layer reorders its small weight at use instead of a copy of the large activations
+        for name, grid, size in (("input_grid", input_grid, in_features), ("output_grid", output_grid, out_features)):
+            if grid is not None and grid[0] * grid[1] != size:
+                raise ValueError(f"{name} {grid} does not cover the layer's {size} features")
+        self.input_grid, self.output_grid = input_grid, output_grid
 
     def forward(self, x: Tensor, relu: bool = False) -> Tensor:
         """x [O, M, in] -> [O, M, out], or [O, ..., in] of any middle shape; ``relu``: relu(x W + b)."""
@@ -79,11 +90,25 @@ class StackedLinear(nn.Module):
             x = _with_ones(flat)  # before the broadcast: one ones column, not one per owner
             return torch.bmm(x if owners is None else x.expand(owners, -1, -1), self._weight_with_bias())
         x = flat if owners is None else flat.expand(owners, -1, -1)
-        return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight)
+        return torch.baddbmm(self.used_bias().unsqueeze(1), x, self.used_weight())
+
+    def used_weight(self) -> Tensor:
+        """[O, in, out] in the order the input arrives and the output leaves (``input_grid``, ``output_grid``)."""
+        w = self.weight if self.input_grid is None else _swap_grid(self.weight, 1, self.input_grid)
+        return w if self.output_grid is None else _swap_grid(w, 2, self.output_grid)
+
+    def used_bias(self) -> Tensor:
+        """[O, out] in the order the output leaves."""
+        return self.bias if self.output_grid is None else _swap_grid(self.bias, 1, self.output_grid)
 
     def _weight_with_bias(self) -> Tensor:
         """[O, in + 1, out]: the bias as the weight row of a constant-1 input."""
-        return torch.cat([self.weight, self.bias.unsqueeze(1)], 1)
+        return torch.cat([self.used_weight(), self.used_bias().unsqueeze(1)], 1)
+
+
+def _swap_grid(t: Tensor, dim: int, grid: tuple[int, int]) -> Tensor:
+    """``t`` with dimension ``dim`` (of size a * b for ``grid`` (a, b)) indexed (i, j) reindexed (j, i)."""
+    return t.unflatten(dim, grid).transpose(dim, dim + 1).flatten(dim, dim + 1)
 
 
 def _relu_base(y: Tensor, relu: bool) -> Tensor:
@@ -148,12 +173,17 @@ def attend(q: Tensor, entities: Tensor, heads: int) -> Tensor:
     """Softmax attention pooling of entity features, the core of ``EntityAttention``.
 
     Args:
-        q: [O, S, heads * F] queries (S any number of flattened samples).
+        q: [O, S, F * heads] queries, feature-major ([..., f * heads + h] is q_h[f]; S any number of flattened
+            samples).
         entities: [S, E, F] seen by every owner, or [O, S, E, F] each owner its own; or [O, S / K, E, F] for
             K consecutive queries per entity set (the critic's K candidate own actions of one sample see the
             same entities: they are scored as K x heads queries, with no copy of the entities per candidate).
     Returns:
-        [O, S, heads * F]: per head, sum_e softmax_e(q_h . x_e / sqrt F) x_e (zeros when E = 0).
+        [O, S, F * heads], feature-major: [..., f * heads + h] = sum_e softmax_e(q_h . x_e / sqrt F) x_e[f]
+        (zeros when E = 0). Feature-major because the layouts the scores and the pooling need (owners x heads
+        innermost) keep the heads innermost too: a head-major q or result is a copy that reads every element from
+        its own cache line, ~4x slower than one of runs of heads (8 against 2 ms for the critic's [12, 12288, 20]
+        at N = 12, AMD EPYC, one thread), and in the backward pass again.
 
     Runs in fp32 even under a bf16 autocast: its matmuls are batches of [E x F] @ [F x O*heads] with F = 3-5,
     too small for bf16 units, and a bf16 softmax over them costs conversions (measured slower, N = 12).
@@ -167,20 +197,21 @@ def attend(q: Tensor, entities: Tensor, heads: int) -> Tensor:
         return q.new_zeros(q.shape)
     x = entities.reshape(-1, n_entities, features)
     scaled = x * (1.0 / math.sqrt(features))
-    q4 = q.reshape(owners, samples, heads, features)
+    q4 = q.reshape(owners, samples, features, heads)
     if entities.dim() == 3:  # shared: [S, E, F] x [S, F, O*heads], owners x heads innermost
-        keys = q4.permute(1, 3, 0, 2).reshape(samples, features, owners * heads)
+        keys = q4.permute(1, 2, 0, 3).reshape(samples, features, owners * heads)
         weights = torch.softmax(torch.bmm(scaled, keys), 1)  # [S, E, O*heads]
         pooled = torch.bmm(x.transpose(1, 2), weights)  # [S, F, O*heads]
-        return pooled.view(samples, features, owners, heads).permute(2, 0, 3, 1).reshape(q.shape)
+        return pooled.view(samples, features, owners, heads).permute(2, 0, 1, 3).reshape(q.shape)
     sets = entities.shape[1]  # entity sets per owner: S, or S / K with K queries each
     if samples % sets:
         raise ValueError(f"attend: {samples} queries per owner do not split evenly over {sets} entity sets")
     group = samples // sets * heads  # queries per entity set
-    keys = q4.reshape(owners * sets, group, features).transpose(1, 2)  # [O*S, F, K*heads]
+    per_set = q4.reshape(owners * sets, group // heads, features, heads)  # [O*S, K, F, heads]
+    keys = per_set.transpose(1, 2).reshape(owners * sets, features, group)  # [O*S, F, K*heads], a view for K = 1
     weights = torch.softmax(torch.bmm(scaled, keys), 1)  # [O*S, E, K*heads]
     pooled = torch.bmm(x.transpose(1, 2), weights)  # [O*S, F, K*heads]
-    return pooled.transpose(1, 2).reshape(q.shape)
+    return pooled.view(-1, features, group // heads, heads).transpose(1, 2).reshape(q.shape)  # a view for K = 1
 
 
 class EntityAttention(nn.Module):
@@ -198,8 +229,10 @@ class EntityAttention(nn.Module):
         # embed > 0: keys and values are relu(W_e x + b_e) of width embed (EPC's entity embedding) instead of x
         self.embed = StackedLinear(owners, features, embed, generator=generator) if embed else None
         self.features = embed or features  # the width attention runs in
-        self.query = StackedLinear(owners, hidden, heads * self.features, generator=generator)
-        self.value = StackedLinear(owners, heads * self.features, hidden, generator=generator)
+        # weights per head, (head, feature); the queries leave, and the pooled features arrive, feature-major
+        grid = (heads, self.features)
+        self.query = StackedLinear(owners, hidden, heads * self.features, generator=generator, output_grid=grid)
+        self.value = StackedLinear(owners, heads * self.features, hidden, generator=generator, input_grid=grid)
 
     def keys(self, entities: Tensor) -> Tensor:
         """[S, E, F] (shared) or [O, S, E, F] -> what attention scores and pools: the features themselves, or
@@ -257,8 +290,8 @@ class ObsEncoder(nn.Module):
         fa, oa = self.food_attention, self.other_attention
         # both attentions' queries in one matmul: [O, S, heads * (3 + 5)]
         q = torch.baddbmm(
-            torch.cat([fa.query.bias, oa.query.bias], -1).unsqueeze(1),
-            s, torch.cat([fa.query.weight, oa.query.weight], -1),
+            torch.cat([fa.query.used_bias(), oa.query.used_bias()], -1).unsqueeze(1),
+            s, torch.cat([fa.query.used_weight(), oa.query.used_weight()], -1),
         )  # fmt: skip
         # the 3H -> H output layer on [s, food context, other context] as three H -> H products accumulated in
         # place: no [O, S, 3H] concatenation is written, and its gradient needs no split

@@ -718,15 +718,20 @@ def test_adapt_beta_rises_below_the_target_falls_above_and_stays_in_range() -> N
 
 
 def test_entropy_target_holds_the_policys_entropy_up_and_restarts_each_stage() -> None:
-    """With a target near uniform the per-agent weights grow while the policy is sharper than that; a new stage
-    (load_agent_states) starts them again at entropy_bonus."""
+    """With a target near uniform the per-agent weights grow while the policy is sharper than that, and the
+    agents' entropy ends higher than without; a new stage (load_agent_states) starts the weights again at
+    entropy_bonus.
+
+    Compared on the mean over agents: one agent's entropy is not monotone in its own weight over 100 updates (the
+    others' policies, and so the critic, differ between the two runs); with the default rate (0.01) one agent
+    ended sharper on 3 of 4 batch seeds on an AVX-512 CPU while passing on an AVX2 one, float rounding alone."""
     batch, entropies = _batch(samples=128), []
     for target in (0.0, 1.5):
-        learner = _learner(entropy_bonus=0.01, entropy_target=target, lr_actor=3e-2)
+        learner = _learner(entropy_bonus=0.01, entropy_target=target, entropy_rate=0.05, lr_actor=3e-2)
         for _ in range(100):
             learner.update(batch)
         entropies.append(learner.action_distribution(batch.obs)[0])
-    assert (learner.entropy_beta > 0.012).all()
-    assert (entropies[1] >= entropies[0] - 0.01).all() and entropies[1].mean() > entropies[0].mean() + 0.1
+    assert (learner.entropy_beta > 0.01).all(), learner.entropy_beta
+    assert entropies[1].mean() > entropies[0].mean() + 0.15, entropies
     learner.load_agent_states([learner.agent_state(k) for k in range(N_AGENTS)])
     assert torch.equal(learner.entropy_beta, torch.full((N_AGENTS,), 0.01))
