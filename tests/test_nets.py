@@ -137,6 +137,25 @@ def test_shared_linear_equals_per_owner_linear() -> None:
     torch.testing.assert_close(layer(x.expand(3, 4, 2, 7)), expected)
 
 
+def test_grid_layers_reorder_their_weight_not_the_input() -> None:
+    """input_grid (a, b): the input arrives indexed (j, i) for weight rows indexed (i, j); output_grid likewise for
+    the columns and the bias. Same parameters, the same function of the reindexed input and output."""
+    owners, a, b, out = 3, 4, 5, 6
+    plain = StackedLinear(owners, a * b, a * b, generator=_init())
+    grid = StackedLinear(owners, a * b, a * b, generator=_init(), input_grid=(a, b), output_grid=(a, b))
+    assert all(torch.equal(p, q) for p, q in zip(plain.parameters(), grid.parameters(), strict=True))
+    x = torch.randn(owners, 7, a, b, generator=_init(4))  # indexed (i, j)
+    expected = plain(x.flatten(2)).unflatten(2, (a, b)).transpose(2, 3).flatten(2)  # output reindexed (j, i)
+    torch.testing.assert_close(grid(x.transpose(2, 3).flatten(2)), expected)
+    wide = StackedLinear(owners, 8 * b, out, generator=_init(), input_grid=(8, b))  # > 32 inputs: baddbmm path
+    xw = torch.randn(owners, 7, 8, b, generator=_init(5))
+    torch.testing.assert_close(
+        wide(xw.transpose(2, 3).flatten(2)), torch.baddbmm(wide.bias.unsqueeze(1), xw.flatten(2), wide.weight)
+    )
+    with pytest.raises(ValueError, match="input_grid"):
+        StackedLinear(owners, 10, out, generator=_init(), input_grid=(3, 3))
+
+
 def _reference_attention(att: EntityAttention, o: int, s: Tensor, x: Tensor) -> Tensor:
     """Plain multi-head attention of embedding s [H] over entities x [E, F] for owner o."""
     q = (s @ att.query.weight[o] + att.query.bias[o]).view(att.heads, att.features)
