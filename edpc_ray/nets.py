@@ -441,7 +441,7 @@ class AttentionCritic(Critic):
     def _output(self, h_own: Tensor, v: Tensor) -> Tensor:
         """Eq. 12: F2([F1(h_ii), v_i]) -> the last dimension squeezed away."""
         out = F.relu(self.f2a(torch.cat([F.relu(self.f1(h_own)), v], -1)))
-        return self.f2b(out).squeeze(-1)
+        return value_output(self.f2b, out)
 
 
 class MLPPolicy(nn.Module):
@@ -487,7 +487,18 @@ class MLPCritic(Critic):
                 pre = pre.unsqueeze(2) + torch.matmul(own_actions - taken.unsqueeze(2), w_own.unsqueeze(1))
             else:
                 pre = pre + torch.bmm(own_actions - taken, w_own)
-        return self.l3(F.relu(self.l2(F.relu(pre)))).squeeze(-1)
+        return value_output(self.l3, F.relu(self.l2(F.relu(pre))))
+
+
+def value_output(layer: StackedLinear, x: Tensor) -> Tensor:
+    """A critic's (or nature actor's) last layer H -> 1, the last dimension squeezed away; in fp32 under a bf16
+    autocast. Its output is what the best-response target and the greedy actor compare across the 5 own actions
+    and what the critic regresses on, while bf16 keeps 8 significant bits (steps of 0.125 at Q = 20), coarse for
+    values that one step of the game changes by little. The layer is ~1 / (3 H) of the critic's multiply-adds."""
+    if x.dtype != torch.float32 and torch.is_autocast_enabled(x.device.type):
+        with torch.autocast(x.device.type, enabled=False):
+            return layer(x.float()).squeeze(-1)
+    return layer(x).squeeze(-1)
 
 
 def build_networks(

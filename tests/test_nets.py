@@ -25,6 +25,7 @@ from edpc_ray.nets import (
     epsilon_actions,
     observed,
     owner_slice,
+    value_output,
 )
 
 N_AGENTS, N_FOODS, SAMPLES, HIDDEN, HEADS = 4, 3, 6, 16, 2
@@ -154,6 +155,23 @@ def test_grid_layers_reorder_their_weight_not_the_input() -> None:
     )
     with pytest.raises(ValueError, match="input_grid"):
         StackedLinear(owners, 10, out, generator=_init(), input_grid=(3, 3))
+
+
+@pytest.mark.parametrize("kind", ["attention_critic", "mlp_critic"])
+def test_critic_values_leave_in_fp32_under_a_bf16_autocast(kind: str) -> None:
+    """Q's last layer runs in fp32 under a bf16 autocast (``value_output``): the values the greedy target and
+    actor compare keep fp32's resolution, not bf16's 8 bits; outside an autocast it is the plain layer."""
+    net = _networks(kind)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        q = _run(net, torch.arange(N_AGENTS))
+        q_all = net.own_action_values(_obs(), _actions((SAMPLES, N_AGENTS)), torch.arange(N_AGENTS))
+    assert q.dtype == q_all.dtype == torch.float32
+    assert (q.float() != q.to(torch.bfloat16).float()).any()  # finer than bf16's steps
+    layer, x = StackedLinear(2, 8, 1, generator=_init()), torch.randn(2, 5, 8, generator=_init(3))
+    torch.testing.assert_close(value_output(layer, x), layer(x).squeeze(-1), rtol=0, atol=0)
+    expected = layer(x.bfloat16().float()).squeeze(-1)  # the bf16 input, the layer in fp32
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        torch.testing.assert_close(value_output(layer, x.bfloat16()), expected, rtol=0, atol=0)
 
 
 def _reference_attention(att: EntityAttention, o: int, s: Tensor, x: Tensor) -> Tensor:
