@@ -78,9 +78,13 @@ def native_bf16(device: torch.device, flags: frozenset[str] | None = None) -> bo
 
 
 def resolve_dtype(dtype: str, device: torch.device, flags: frozenset[str] | None = None) -> str:
-    """``learner.dtype`` -> "float32" or "bfloat16"; "auto" is bf16 exactly where it is native."""
+    """``learner.dtype`` -> "float32" or "bfloat16". "auto" is bf16 on CUDA where it is native (compute capability
+    >= 8) and fp32 on every CPU, native bf16 or not: measured on a CPU with avx512_bf16 (2026-12-24, AMD EPYC),
+    bf16 learned worse (``bench learn`` at N = 3, sigma = 3: 0.74 +- 0.025 over 8 runs against 0.80 +- 0.01 over 4
+    fp32 runs on the same CPU, 3 of the 8 below each of 16 fp32 runs on two CPUs) for 1.06-1.35x the update rate
+    at the learner's shapes. ``flags``: /proc/cpuinfo's (read when None), for a CPU's ``native_bf16``."""
     if dtype == "auto":
-        return "bfloat16" if native_bf16(device, flags) else "float32"
+        return "bfloat16" if device.type == "cuda" and native_bf16(device, flags) else "float32"
     return dtype
 
 

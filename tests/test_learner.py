@@ -389,7 +389,7 @@ def test_cpu_flags_and_native_bf16_detection(tmp_path) -> None:
     cpu = torch.device("cpu")
     assert native_bf16(cpu, cpu_flags(amx)) and not native_bf16(cpu, cpu_flags(plain))
     assert native_bf16(cpu, frozenset({"amx_bf16"})) and native_bf16(cpu, frozenset({"avx512_bf16"}))
-    assert resolve_dtype("auto", cpu, cpu_flags(amx)) == "bfloat16"
+    assert resolve_dtype("auto", cpu, cpu_flags(amx)) == "float32"  # native, but bf16 learned worse on a CPU
     assert resolve_dtype("auto", cpu, cpu_flags(plain)) == "float32"
     assert resolve_dtype("float32", cpu, cpu_flags(amx)) == "float32"
     assert resolve_dtype("bfloat16", cpu, cpu_flags(plain)) == "bfloat16"  # asked for explicitly: honoured
@@ -399,7 +399,7 @@ def test_cpu_flags_and_native_bf16_detection(tmp_path) -> None:
 
 def test_auto_dtype_follows_this_machine() -> None:
     learner = _learner(dtype="auto")
-    assert learner.dtype == ("bfloat16" if native_bf16(torch.device("cpu")) else "float32")
+    assert learner.dtype == "float32"  # on every CPU (resolve_dtype); bf16 only when asked for
     assert LearnerConfig().dtype == "auto"
 
 

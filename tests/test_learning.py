@@ -13,7 +13,8 @@ Measured on the 2-core development machine (one thread; CPU seconds of the test 
 128-episode validation first passed random + 20 after 1,100-1,900 updates (59-106 s) at sigma = 0 and after
 1,100-1,740 updates (61-98 s) at sigma = 3. The tests (seed 1) stop at random + 30: sigma = 0 went from -13.6 to
 +20.8 (256 validation episodes) in 1,580 updates, 82 s; sigma = 3 from -13.6 to +21.2 in 1,740 updates, 90 s.
-With ``dtype="auto"`` (bf16 autocast on a CPU with avx512_bf16/AMX), seed 1 on the AVX-512 + AMX machine
+With bf16 autocast (what ``dtype="auto"`` picked on a CPU with avx512_bf16/AMX until 2026-12-24; fp32 on every CPU
+since), seed 1 on the AVX-512 + AMX machine
 (2026-12-16): sigma = 0 passed random + 30 after 1,420 updates (69 CPU s), sigma = 3 after 1,580 (79 CPU s).
 The budget of 12,800 episodes (3,180 updates, ~170 s) leaves room for a slower seed. The default lr_actor 1e-3
 learned too, ~400 updates later (sigma = 3, one seed); lr_nature 1e-3 with the Polyak-lagged Nat' in the critic target

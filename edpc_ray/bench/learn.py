@@ -39,6 +39,7 @@ from edpc_ray.bench import machine_header
 from edpc_ray.config import IndividualConfig, LearnerConfig
 from edpc_ray.envs.food_collection import FoodCollection, GameConfig
 from edpc_ray.individual import Individual, idle_agents
+from edpc_ray.learner import resolve_dtype
 
 DEFAULT_AGENTS, DEFAULT_SIGMAS = (3, 6), (0.0, 3.0)
 DEFAULT_UPDATES = {3: 8000, 6: 6000}  # per N; ~2x the updates to the best seen with the test settings (N = 3)
@@ -263,6 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = args.seeds or [args.seed]
     print(machine_header("learn"), flush=True)
     print(f"learner: {learner}", flush=True)
+    print(f"learner dtype here: {resolve_dtype(learner.dtype, torch.device('cpu'))}", flush=True)
     if "lr_decay_updates" not in overrides:
         print("learning rates: constant for the first half of each cell's update budget, then linear down to "
               f"{learner.lr_final:g}x at its end (the stage schedule; --set lr_decay_updates=0: constant)",

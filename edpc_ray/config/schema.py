@@ -178,7 +178,9 @@ class LearnerConfig(_Section):
     )  # fmt: skip
     replay_capacity: Int = Field(1_000_000, gt=0, description="transitions (joint steps of one game)")
     dtype: Dtype = Field(
-        "auto", description="auto (bf16 where native: CUDA, avx512_bf16 or AMX; else fp32) | float32 | bfloat16"
+        "auto",
+        description="auto (bf16 on CUDA with compute capability >= 8; fp32 on every CPU, where bf16 measured worse "
+        "learning for 1.06-1.35x the update rate) | float32 | bfloat16 (on a CPU fast only with avx512_bf16 or AMX)",
     )
     food_relations: bool = Field(
         True, description="attention: each food also carries the nearest other agent's distance to it"
