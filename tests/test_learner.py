@@ -39,9 +39,9 @@ CriticStep = Callable[[Batch, torch.Tensor], tuple[float, float]]
 
 
 def _learner(**overrides: object) -> AgentSetLearner:
-    # fp32 unless a test asks: the exact-math checks compare against fp32 references (dtype="auto" is bf16 on
-    # CPUs with avx512_bf16/AMX); MADDPG's update (the defaults these tests were written for) unless a test asks
-    # for the greedy setting's parts, which have tests of their own below
+    # fp32 unless a test asks: the exact-math checks compare against fp32 references (dtype="auto" was bf16 on
+    # CPUs with avx512_bf16/AMX until 2026-12-24, and is on CUDA); MADDPG's update (the defaults these tests were
+    # written for) unless a test asks for the greedy setting's parts, which have tests of their own below
     config = LearnerConfig(**{**MADDPG_UPDATE, "hidden": 16, "batch_size": SAMPLES, "dtype": "float32", **overrides})
     return AgentSetLearner(config, N_AGENTS, N_FOODS, torch.Generator().manual_seed(1), torch.device("cpu"),
                            init_generator=torch.Generator().manual_seed(0))  # fmt: skip
