@@ -20,8 +20,6 @@ carries all its networks and targets.
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import ctypes.util
 import functools
 import platform
 from collections.abc import Iterable, Iterator
@@ -34,12 +32,12 @@ from torch import Tensor, nn
 from edpc_ray.config import LearnerConfig
 from edpc_ray.envs.food_collection import N_ACTIONS, EntityObs
 from edpc_ray.nets import build_networks, gumbel_noise, gumbel_softmax, observed
+from edpc_ray.process import prepare_process
 from edpc_ray.replay import Batch
 
 ROLES = ("policy", "critic", "nature")
 CPUINFO = Path("/proc/cpuinfo")
 NATIVE_BF16_FLAGS = ("avx512_bf16", "amx_bf16")  # either runs bf16 matmuls in hardware
-M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4  # glibc's mallopt parameters (malloc.h)
 
 
 @functools.cache
@@ -159,27 +157,6 @@ def clip_grad_norm_per_agent(params: list[nn.Parameter], max_norm: float) -> Ten
     return norms
 
 
-@functools.cache
-def keep_freed_memory() -> bool:
-    """Make glibc's malloc keep freed memory for reuse instead of handing it back to the kernel (process-wide).
-
-    An update at N = 12 allocates and frees dozens of [O, M * N, H] activations of ~40 MB. glibc serves blocks
-    that large with mmap and unmaps them on free, so the kernel page-faults and zeroes every page again at the
-    next allocation: 10^5-10^6 page faults per update (measured, /proc/self/stat), and an out-of-place relu of
-    [12, 12288, 64] fp32 took 17 ms against 1.7 ms in place. With mmap and trimming off, the heap keeps the
-    blocks. The cost: the process keeps its peak heap. Returns whether it applied (False without glibc); runs
-    once per process, from the first ``AgentSetLearner``.
-    """
-    name = ctypes.util.find_library("c")
-    if platform.system() != "Linux" or not name:
-        return False
-    try:
-        libc = ctypes.CDLL(name)
-        return bool(libc.mallopt(M_MMAP_MAX, 0)) and bool(libc.mallopt(M_TRIM_THRESHOLD, 2**31 - 1))
-    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
-        return False
-
-
 class AgentSetLearner(nn.Module):
     """The networks of an agent set (online and target) and their optimisers.
 
@@ -192,7 +169,7 @@ class AgentSetLearner(nn.Module):
         *, init_generator: torch.Generator,
     ) -> None:  # fmt: skip
         super().__init__()
-        keep_freed_memory()
+        prepare_process(device)  # the allocator (once per process; CPU only)
         self.config, self.n_agents, self.n_foods = config, n_agents, n_foods
         self.generator, self.device = generator, device
         self.dtype = resolve_dtype(config.dtype, device)  # what the update's autocast runs in

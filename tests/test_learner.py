@@ -24,7 +24,6 @@ from edpc_ray.learner import (
     adapt_beta,
     clip_grad_norm_per_agent,
     cpu_flags,
-    keep_freed_memory,
     lr_scale,
     native_bf16,
     policy_entropy,
@@ -32,6 +31,7 @@ from edpc_ray.learner import (
     resolve_dtype,
 )
 from edpc_ray.nets import StackedLinear, gumbel_softmax, owner_slice
+from edpc_ray.process import keep_freed_memory
 from edpc_ray.replay import Batch, Chain
 
 N_AGENTS, N_FOODS, SAMPLES = 3, 3, 32
