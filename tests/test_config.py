@@ -282,3 +282,29 @@ def test_entropy_target_needs_an_entropy_bonus_to_start_from() -> None:
     with pytest.raises(ConfigError, match=r"learner\.entropy_target=0\.3 adapts beta from learner\.entropy_bonus"):
         LearnerConfig(entropy_target=0.3)
     assert LearnerConfig(entropy_target=0.3, entropy_bonus=0.03).entropy_target == 0.3
+
+
+# every committed reproduction folder, with the config (and --set items) its README command makes records with
+REPRO_FOLDERS = {
+    "repro": None,  # configs/repro/n6.yaml, or n12.yaml for the records of 3 -> 6 -> 12 runs
+    "repro-greedy": ("n6_greedy.yaml", []),
+    "repro-maddpg-update": ("n6.yaml", ["name=repro-maddpg-update"]),
+    "repro-budget3x": ("n6.yaml", ["name=repro-budget3x", "curriculum.stage_episodes=[38400, 9600]"]),
+}
+
+
+@pytest.mark.parametrize("folder", sorted(REPRO_FOLDERS))
+def test_every_committed_repro_record_matches_its_config(folder):
+    """A sweep of the README's command skips each committed record instead of refusing it: a changed default
+    (or a config edit) that would change what the command runs fails here, naming the field."""
+    from edpc_ray.sweep import sweep_points
+
+    records = sorted((ROOT / "results" / folder).glob("*.json"))
+    assert records
+    for path in records:
+        stored = json.loads(path.read_text())["config"]
+        name, sets = REPRO_FOLDERS[folder] or (f"n{stored['curriculum']['stage_agents'][-1]}.yaml", [])
+        config_path = ROOT / "configs" / "repro" / name
+        grid = {"algorithm": [stored["algorithm"]], "env.noise_rate": [stored["env"]["noise_rate"]]}
+        points = sweep_points(load_config(config_path, sets), grid, stored["seed"] + 1, sets, config_path)
+        check_record_matches(points[-1][2], path)

@@ -43,3 +43,5 @@ learner:
   exploration_epsilon: 0.0
   # no idle agent copied within a set (the default until 2026-12-22)
   idle_repair_every: 0
+  # the replay of every record (the default until 2026-12-24; no stage of this schedule fills it, so 2.5M runs the same)
+  replay_capacity: 1000000

@@ -17,3 +17,6 @@ env:
 curriculum:
   stage_agents: [3, 6]
   stage_episodes: [12800, 3200]
+learner:
+  # the replay of every record (the default until 2026-12-24; no stage of this schedule fills it, so 2.5M runs the same)
+  replay_capacity: 1000000

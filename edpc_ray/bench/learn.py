@@ -42,7 +42,10 @@ from edpc_ray.individual import Individual, idle_agents
 from edpc_ray.learner import resolve_dtype
 
 DEFAULT_AGENTS, DEFAULT_SIGMAS = (3, 6), (0.0, 3.0)
-DEFAULT_UPDATES = {3: 8000, 6: 6000}  # per N; ~2x the updates to the best seen with the test settings (N = 3)
+# per N, about the paper's stage lengths (25,000 / 12,500 updates): with a replay that holds them (the default
+# since 2026-12-24) the runs of today's defaults are at their best at 11,500-18,700 (N = 3) and 6,540-9,740 (N = 6)
+# updates and hold it to the end (runs G2, E3, E5); 8,000 / 6,000 before, where N = 6 was still rising
+DEFAULT_UPDATES = {3: 20000, 6: 12000}
 THRESHOLDS = (0.5, 0.8)
 FINAL_CHECKS = 3  # the final fraction is the mean of the last this many validations
 VALIDATION_SEED = 12345  # the fixed noise-free games every validation plays
