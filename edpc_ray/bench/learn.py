@@ -245,7 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m edpc_ray.bench learn", description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, nargs="+", default=list(DEFAULT_AGENTS), help="values of N")
     parser.add_argument("--sigmas", type=float, nargs="+", default=list(DEFAULT_SIGMAS), help="reward noise")
-    parser.add_argument("--updates", type=int, default=0, help="update budget per cell (0: per-N default)")
+    budgets = ", ".join(f"{u:,} at N = {n}" for n, u in DEFAULT_UPDATES.items())
+    parser.add_argument("--updates", type=int, default=0,
+                        help=f"update budget per cell (0: {budgets}, 6,000 at other N)")  # fmt: skip
     parser.add_argument("--chunk", type=int, default=640, help="training episodes between validations")
     parser.add_argument("--validation", type=int, default=256, help="episodes per validation")
     parser.add_argument("--envs", type=int, default=32, help="parallel games")
