@@ -180,9 +180,9 @@ class LearnerConfig(_Section):
         2_500_000, gt=0,
         description="transitions (joint steps of one game; one update per 100): 2.5M holds a whole stage of "
         "configs/paper.yaml (1e5 episodes x 25 steps at N = 3) and never evicts; 1M, the default until "
-        "2026-12-24, evicts after 10^4 updates, and the runs then decay (README, Learning). Start-up checks that "
-        "the full capacity fits the free memory (0.46 / 0.9 / 1.8 GiB per individual at N = 3 / 6 / 12); a CPU "
-        "replay's pages are backed only as it fills",
+        "2026-12-24, evicts after 10^4 updates, which lowered every paired run's final (README, Learning). "
+        "Start-up checks that the full capacity fits the free memory (0.46 / 0.9 / 1.8 GiB per individual at "
+        "N = 3 / 6 / 12); a CPU replay's pages are backed only as it fills",
     )  # fmt: skip
     dtype: Dtype = Field(
         "auto",
