@@ -301,10 +301,13 @@ def test_every_committed_repro_record_matches_its_config(folder):
 
     records = sorted((ROOT / "results" / folder).glob("*.json"))
     assert records
+    configs = {}  # config file -> as `sweep` loads it (an algorithm axis: no preset check)
     for path in records:
         stored = json.loads(path.read_text())["config"]
         name, sets = REPRO_FOLDERS[folder] or (f"n{stored['curriculum']['stage_agents'][-1]}.yaml", [])
         config_path = ROOT / "configs" / "repro" / name
+        if name not in configs:
+            configs[name] = load_config(config_path, sets, check_preset=False)
         grid = {"algorithm": [stored["algorithm"]], "env.noise_rate": [stored["env"]["noise_rate"]]}
-        points = sweep_points(load_config(config_path, sets), grid, stored["seed"] + 1, sets, config_path)
+        points = sweep_points(configs[name], grid, stored["seed"] + 1, sets, config_path)
         check_record_matches(points[-1][2], path)
