@@ -285,10 +285,10 @@ def test_entropy_target_needs_an_entropy_bonus_to_start_from() -> None:
 
 
 # every committed reproduction folder, with the config (and --set items) its README command makes records with
-REPRO_FOLDERS = {
-    "repro": None,  # configs/repro/n6.yaml, or n12.yaml for the records of 3 -> 6 -> 12 runs
-    "repro-greedy": ("n6_greedy.yaml", []),
-    "repro-maddpg-update": ("n6.yaml", ["name=repro-maddpg-update"]),
+REPRO_FOLDERS = {  # folder -> (config file, {N} the last stage's agents: n6 or n12; the README command's --set)
+    "repro": ("n{N}.yaml", []),
+    "repro-greedy": ("n{N}_greedy.yaml", []),
+    "repro-maddpg-update": ("n{N}.yaml", ["name=repro-maddpg-update"]),
     "repro-budget3x": ("n6.yaml", ["name=repro-budget3x", "curriculum.stage_episodes=[38400, 9600]"]),
 }
 
@@ -304,7 +304,8 @@ def test_every_committed_repro_record_matches_its_config(folder):
     configs = {}  # config file -> as `sweep` loads it (an algorithm axis: no preset check)
     for path in records:
         stored = json.loads(path.read_text())["config"]
-        name, sets = REPRO_FOLDERS[folder] or (f"n{stored['curriculum']['stage_agents'][-1]}.yaml", [])
+        name, sets = REPRO_FOLDERS[folder]
+        name = name.format(N=stored["curriculum"]["stage_agents"][-1])
         config_path = ROOT / "configs" / "repro" / name
         if name not in configs:
             configs[name] = load_config(config_path, sets, check_preset=False)
