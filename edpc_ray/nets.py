@@ -410,38 +410,51 @@ class AttentionCritic(Critic):
     def head(self, h: Tensor, h_own: Tensor, owner_agents: Tensor) -> Tensor:
         """Eqs. 12-15 from the encodings h [O, M, N, H] of every agent and h_own [O, M, H] of i -> [O, M]; or
         h_own [O, M, K, H] (K candidate own tokens per sample, scored against the same others) -> [O, M, K]."""
-        owners, m, n, hidden = h.shape
-        if h_own.dim() == 4:  # K own tokens per sample: scores [O*M, N, K] in one bmm
-            k = h_own.shape[2]
-            if n > 1:
-                u = self.w_h(h_own).reshape(owners, m * k, hidden)
-                g = torch.bmm(u, self.w_l.weight.transpose(1, 2)).view(owners * m, k, hidden)  # W_l^T u per token
-                flat = h.reshape(owners * m, n, hidden)
-                scores = torch.bmm(flat, g.transpose(1, 2).to(flat.dtype)).view(owners, m, n, k)
-                is_own = F.one_hot(owner_agents, n).bool().view(owners, 1, n, 1)
-                alpha = torch.softmax(scores.masked_fill(is_own, float("-inf")), 2)  # eq. 14, over j != i
-                v = torch.bmm(alpha.view(owners * m, n, k).transpose(1, 2), flat).view(owners, m, k, hidden)
-            else:
-                v = torch.zeros_like(h_own)
-            return self._output(h_own, v)
-        if n > 1:
-            # eq. 15: beta_ij = (W_l h_ij + b_l) . u_i with u_i = W_h h_ii + b_h, i.e. h_ij . (W_l^T u_i) plus
-            # b_l . u_i, which is the same for every j and cancels in the softmax of eq. 14
-            g = torch.bmm(self.w_h(h_own), self.w_l.weight.transpose(1, 2))  # [O, M, H]
-            is_own = F.one_hot(owner_agents, n).bool().view(owners, 1, n)
-            # broadcast products, not batched 1 x H matvecs: as bmm, their backward is a batch of outer products,
-            # 2-3x slower at N = 6-24 (2026-12-22, AMD EPYC, one thread; forward and backward)
-            scores = (h * g.unsqueeze(2)).sum(-1)  # [O, M, N]
-            alpha = torch.softmax(scores.masked_fill(is_own, float("-inf")), -1)  # eq. 14, over j != i
-            v = (alpha.unsqueeze(-1) * h).sum(2)  # eq. 13
-        else:
-            v = torch.zeros_like(h_own)
-        return self._output(h_own, v)
+        owners, _, n, hidden = h.shape
+        if n == 1:
+            return self._output(h_own, torch.zeros_like(h_own))
+        # eq. 15: beta_ij = (W_l h_ij + b_l) . u_i with u_i = W_h h_ii + b_h, i.e. h_ij . (W_l^T u_i) plus
+        # b_l . u_i, which is the same for every j and cancels in the softmax of eq. 14
+        u = self.w_h(h_own)  # [O, M, H] or [O, M, K, H]
+        g = torch.bmm(u.reshape(owners, -1, hidden), self.w_l.weight.transpose(1, 2)).view(u.shape)
+        v = agent_attention(h, g, F.one_hot(owner_agents, n).bool())
+        return self._output(h_own, v.to(h_own.dtype))
 
     def _output(self, h_own: Tensor, v: Tensor) -> Tensor:
         """Eq. 12: F2([F1(h_ii), v_i]) -> the last dimension squeezed away."""
         out = F.relu(self.f2a(torch.cat([F.relu(self.f1(h_own)), v], -1)))
         return value_output(self.f2b, out)
+
+
+def agent_attention(h: Tensor, g: Tensor, is_own: Tensor) -> Tensor:
+    """Eqs. 13-14: v_i = sum_{j != i} softmax_j(h_ij . g_i) h_ij, with g_i = W_l^T (W_h h_ii + b_h).
+
+    Args:
+        h: [O, M, N, H], every agent's encoding as each owner sees it.
+        g: [O, M, H], or [O, M, K, H] for K candidate own tokens per sample (scored against the same h).
+        is_own: [O, N], True at owner o's own agent (left out of the softmax).
+    Returns:
+        v [O, M, H] or [O, M, K, H], fp32.
+
+    Runs in fp32 even under a bf16 autocast: the softmax's backward takes differences of the products
+    dv_i . h_ij, which are alike across j (one encoder encodes every agent), and bf16's 8 significant bits
+    cancel them away: W_h's gradient came out 6x too large, at a cosine of 0.28 to fp32's (N = 3, 620 updates).
+    """
+    if h.dtype != torch.float32 and torch.is_autocast_enabled(h.device.type):
+        with torch.autocast(h.device.type, enabled=False):
+            return agent_attention(h.float(), g.float(), is_own)
+    owners, m, n, hidden = h.shape
+    if g.dim() == 4:  # K own tokens per sample: scores [O*M, N, K] in one bmm
+        k = g.shape[2]
+        flat = h.reshape(owners * m, n, hidden)
+        scores = torch.bmm(flat, g.reshape(owners * m, k, hidden).transpose(1, 2)).view(owners, m, n, k)
+        alpha = torch.softmax(scores.masked_fill(is_own.view(owners, 1, n, 1), float("-inf")), 2)  # over j != i
+        return torch.bmm(alpha.view(owners * m, n, k).transpose(1, 2), flat).view(owners, m, k, hidden)
+    # broadcast products, not batched 1 x H matvecs: as bmm, their backward is a batch of outer products,
+    # 2-3x slower at N = 6-24 (2026-12-22, AMD EPYC, one thread; forward and backward)
+    scores = (h * g.unsqueeze(2)).sum(-1)  # [O, M, N]
+    alpha = torch.softmax(scores.masked_fill(is_own.view(owners, 1, n), float("-inf")), -1)  # eq. 14, over j != i
+    return (alpha.unsqueeze(-1) * h).sum(2)  # eq. 13
 
 
 class MLPPolicy(nn.Module):

@@ -20,6 +20,7 @@ from edpc_ray.nets import (
     ObsEncoder,
     Observed,
     StackedLinear,
+    agent_attention,
     attend,
     entity_features,
     epsilon_actions,
@@ -172,6 +173,35 @@ def test_critic_values_leave_in_fp32_under_a_bf16_autocast(kind: str) -> None:
     expected = layer(x.bfloat16().float()).squeeze(-1)  # the bf16 input, the layer in fp32
     with torch.autocast("cpu", dtype=torch.bfloat16):
         torch.testing.assert_close(value_output(layer, x.bfloat16()), expected, rtol=0, atol=0)
+
+
+def test_agent_attention_gradients_keep_fp32_precision_under_a_bf16_autocast() -> None:
+    """Eqs. 13-14 run in fp32 under a bf16 autocast (``agent_attention``). Encodings of different agents by one
+    encoder are alike, so the softmax's backward subtracts nearly equal products h_ij . dv; computed in bf16 they
+    cancel to noise. The case here: a shared part plus 1 % differences per agent, at values bf16 holds exactly.
+    Computed in bf16, the gradients came out at a cosine of 0.07 to the exact ones (float64 on the same
+    values); through ``agent_attention`` they must be within 1e-4 of it."""
+    owners, m, n, hidden = 3, 64, 6, 32
+    gen = _init(5)
+    h = torch.randn(owners, m, 1, hidden, generator=gen) + 0.01 * torch.randn(owners, m, n, hidden, generator=gen)
+    g = torch.randn(owners, m, hidden, generator=gen)
+    dv = torch.randn(owners, m, hidden, generator=gen)
+    is_own = F.one_hot(torch.arange(owners), n).bool()
+
+    h, g = h.bfloat16().float(), g.bfloat16().float()  # values bf16 holds exactly: only the arithmetic differs
+
+    def grads(dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+        hx, gx = h.to(dtype).requires_grad_(), g.to(dtype).requires_grad_()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+            v = agent_attention(hx, gx, is_own)
+        assert v.dtype == (torch.float64 if dtype == torch.float64 else torch.float32)  # the bf16 case too
+        (v.double() * dv.double()).sum().backward()
+        return hx.grad.double(), gx.grad.double()
+
+    exact = grads(torch.float64)
+    for dtype in (torch.bfloat16, torch.float32):  # fp32: the plain computation
+        for a, b in zip(exact, grads(dtype), strict=True):
+            assert F.cosine_similarity(a.flatten(), b.flatten(), 0) > 1 - 1e-4, dtype
 
 
 def _reference_attention(att: EntityAttention, o: int, s: Tensor, x: Tensor) -> Tensor:
