@@ -551,9 +551,11 @@ def owner_slice(module: nn.Module, owners: Sequence[int]) -> nn.Module:
 
 
 def gumbel_softmax(logits: Tensor, generator: torch.Generator | None, temperature: float = 1.0) -> Tensor:
-    """Soft Gumbel-softmax sample (MADDPG's action for discrete MPE), drawn from an explicit generator."""
-    gumbel = gumbel_noise(logits.shape, generator, logits.device, logits.dtype)
-    return torch.softmax((logits + gumbel) / temperature, -1)
+    """Soft Gumbel-softmax sample (MADDPG's action for discrete MPE), drawn from an explicit generator; in fp32
+    whatever the logits' dtype. Noise drawn in bf16 would be a coarse Gumbel: bf16's uniform draws are multiples of
+    2^-8 near 1, so the noise never exceeds -log(-log(1 - 2^-8)) = 5.5 and takes a few values near it."""
+    gumbel = gumbel_noise(logits.shape, generator, logits.device)
+    return torch.softmax((logits.float() + gumbel) / temperature, -1)
 
 
 def epsilon_actions(actions: Tensor, epsilon: float, generator: torch.Generator | None) -> Tensor:

@@ -24,6 +24,8 @@ from edpc_ray.nets import (
     attend,
     entity_features,
     epsilon_actions,
+    gumbel_noise,
+    gumbel_softmax,
     observed,
     owner_slice,
     value_output,
@@ -202,6 +204,18 @@ def test_agent_attention_gradients_keep_fp32_precision_under_a_bf16_autocast() -
     for dtype in (torch.bfloat16, torch.float32):  # fp32: the plain computation
         for a, b in zip(exact, grads(dtype), strict=True):
             assert F.cosine_similarity(a.flatten(), b.flatten(), 0) > 1 - 1e-4, dtype
+
+
+def test_gumbel_softmax_draws_its_noise_in_fp32_for_bf16_logits() -> None:
+    """bf16 logits (a policy under a bf16 autocast) get the same fp32 Gumbel noise as fp32 logits: the sample
+    differs only by the logits' own rounding, and the noise keeps its tail above bf16's ceiling of 5.5."""
+    logits = torch.randn(4, 256, 5, generator=_init(7)).bfloat16()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        got = gumbel_softmax(logits, _init(8))
+    want = gumbel_softmax(logits.float(), _init(8))
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got, want, rtol=0, atol=0)
+    assert gumbel_noise((100_000,), _init(9), torch.device("cpu")).max() > 6.0
 
 
 def _reference_attention(att: EntityAttention, o: int, s: Tensor, x: Tensor) -> Tensor:
