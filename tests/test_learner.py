@@ -389,7 +389,7 @@ def test_cpu_flags_and_native_bf16_detection(tmp_path) -> None:
     cpu = torch.device("cpu")
     assert native_bf16(cpu, cpu_flags(amx)) and not native_bf16(cpu, cpu_flags(plain))
     assert native_bf16(cpu, frozenset({"amx_bf16"})) and native_bf16(cpu, frozenset({"avx512_bf16"}))
-    assert resolve_dtype("auto", cpu, cpu_flags(amx)) == "float32"  # native, but bf16 learned worse on a CPU
+    assert resolve_dtype("auto", cpu, cpu_flags(amx)) == "float32"  # native, but bf16 gains little on a CPU
     assert resolve_dtype("auto", cpu, cpu_flags(plain)) == "float32"
     assert resolve_dtype("float32", cpu, cpu_flags(amx)) == "float32"
     assert resolve_dtype("bfloat16", cpu, cpu_flags(plain)) == "bfloat16"  # asked for explicitly: honoured
