@@ -22,9 +22,10 @@ copy of its entities, and an update computes each observation batch's entity fea
 from __future__ import annotations
 
 import copy
+import functools
 import math
-from collections.abc import Sequence
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import NamedTuple, TypeVar
 
 import torch
 import torch.nn.functional as F
@@ -169,6 +170,25 @@ def observed(obs: EntityObs | Observed, food_relations: bool) -> Observed:
     return Observed(obs.self_, *entity_features(obs, food_relations))
 
 
+_F = TypeVar("_F", bound=Callable[..., Tensor])
+
+
+def fp32_under_autocast(fn: _F) -> _F:
+    """``fn`` run in fp32, with every floating tensor argument cast to fp32 and the autocast off, when called under
+    an autocast with a lower-precision first floating tensor argument; called as it is otherwise (bitwise fp32)."""
+
+    @functools.wraps(fn)
+    def wrapped(*args: object) -> Tensor:
+        first = next(a for a in args if isinstance(a, Tensor) and a.is_floating_point())
+        if first.dtype == torch.float32 or not torch.is_autocast_enabled(first.device.type):
+            return fn(*args)
+        with torch.autocast(first.device.type, enabled=False):
+            return fn(*(a.float() if isinstance(a, Tensor) and a.is_floating_point() else a for a in args))
+
+    return wrapped  # type: ignore[return-value]
+
+
+@fp32_under_autocast
 def attend(q: Tensor, entities: Tensor, heads: int) -> Tensor:
     """Softmax attention pooling of entity features, the core of ``EntityAttention``.
 
@@ -188,9 +208,6 @@ def attend(q: Tensor, entities: Tensor, heads: int) -> Tensor:
     Runs in fp32 even under a bf16 autocast: its matmuls are batches of [E x F] @ [F x O*heads] with F = 3-5,
     too small for bf16 units, and a bf16 softmax over them costs conversions (measured slower, N = 12).
     """
-    if torch.is_autocast_enabled(q.device.type) and q.dtype != torch.float32:
-        with torch.autocast(q.device.type, enabled=False):
-            return attend(q.float(), entities.float(), heads)
     owners, samples = q.shape[:2]
     n_entities, features = entities.shape[-2:]
     if n_entities == 0:
@@ -426,6 +443,7 @@ class AttentionCritic(Critic):
         return value_output(self.f2b, out)
 
 
+@fp32_under_autocast
 def agent_attention(h: Tensor, g: Tensor, is_own: Tensor) -> Tensor:
     """Eqs. 13-14: v_i = sum_{j != i} softmax_j(h_ij . g_i) h_ij, with g_i = W_l^T (W_h h_ii + b_h).
 
@@ -434,15 +452,12 @@ def agent_attention(h: Tensor, g: Tensor, is_own: Tensor) -> Tensor:
         g: [O, M, H], or [O, M, K, H] for K candidate own tokens per sample (scored against the same h).
         is_own: [O, N], True at owner o's own agent (left out of the softmax).
     Returns:
-        v [O, M, H] or [O, M, K, H], fp32.
+        v [O, M, H] or [O, M, K, H] (fp32 under a bf16 autocast).
 
     Runs in fp32 even under a bf16 autocast: the softmax's backward takes differences of the products
     dv_i . h_ij, which are alike across j (one encoder encodes every agent), and bf16's 8 significant bits
     cancel them away: W_h's gradient came out 6x too large, at a cosine of 0.28 to fp32's (N = 3, 620 updates).
     """
-    if h.dtype != torch.float32 and torch.is_autocast_enabled(h.device.type):
-        with torch.autocast(h.device.type, enabled=False):
-            return agent_attention(h.float(), g.float(), is_own)
     owners, m, n, hidden = h.shape
     if g.dim() == 4:  # K own tokens per sample: scores [O*M, N, K] in one bmm
         k = g.shape[2]
@@ -503,14 +518,12 @@ class MLPCritic(Critic):
         return value_output(self.l3, F.relu(self.l2(F.relu(pre))))
 
 
+@fp32_under_autocast
 def value_output(layer: StackedLinear, x: Tensor) -> Tensor:
     """A critic's (or nature actor's) last layer H -> 1, the last dimension squeezed away; in fp32 under a bf16
     autocast. Its output is what the best-response target and the greedy actor compare across the 5 own actions
     and what the critic regresses on, while bf16 keeps 8 significant bits (steps of 0.125 at Q = 20), coarse for
     values that one step of the game changes by little. The layer is ~1 / (3 H) of the critic's multiply-adds."""
-    if x.dtype != torch.float32 and torch.is_autocast_enabled(x.device.type):
-        with torch.autocast(x.device.type, enabled=False):
-            return layer(x.float()).squeeze(-1)
     return layer(x).squeeze(-1)
 
 
