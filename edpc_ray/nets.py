@@ -170,6 +170,48 @@ def observed(obs: EntityObs | Observed, food_relations: bool) -> Observed:
     return Observed(obs.self_, *entity_features(obs, food_relations))
 
 
+# a tensor whose last dimension is this many bytes long is permuted as one element per row of that dimension
+_RUN_DTYPES = {16: torch.complex128, 8: torch.int64}
+
+
+def _permute_copy(x: Tensor, dims: tuple[int, ...]) -> Tensor:
+    """``x.permute(dims).contiguous()`` for ``dims`` that keep the last dimension last; the rows of that dimension
+    (the heads of ``attend``, 4 fp32 values: 16 bytes) are moved as single 16- or 8-byte elements, the bits
+    unchanged. torch's copy of a permutation whose contiguous runs are 4 elements long loops per element:
+    [12, 12288, 5, 4] fp32 took 3.0 ms against 1.2 as 16-byte elements (AMD EPYC, one thread)."""
+    unit = _RUN_DTYPES.get(x.shape[-1] * x.element_size())
+    if unit is None:
+        return x.permute(dims).contiguous()
+    n = x.shape[-1]
+    if x.stride(-1) != 1 or x.storage_offset() % n or any(st % n for st in x.stride()[:-1]):
+        # rows not aligned to whole elements (a gradient sliced from a wider one, the ones column of a folded
+        # bias): a contiguous copy first, whose contiguous runs are longer, then the permutation
+        x = x.contiguous()
+    return x.view(unit).permute(dims).contiguous().view(x.dtype)
+
+
+class _PermuteRuns(torch.autograd.Function):
+    """``_permute_copy`` with its gradient (the inverse permutation of the output's gradient, the same way)."""
+
+    @staticmethod
+    def forward(ctx: torch.autograd.function.FunctionCtx, x: Tensor, dims: tuple[int, ...]) -> Tensor:
+        ctx.inverse = tuple(sorted(range(len(dims)), key=dims.__getitem__))  # type: ignore[attr-defined]
+        return _permute_copy(x, dims)
+
+    @staticmethod
+    def backward(ctx: torch.autograd.function.FunctionCtx, grad: Tensor) -> tuple[Tensor, None]:
+        return _permute_copy(grad, ctx.inverse), None  # type: ignore[attr-defined]
+
+
+def permute_runs(x: Tensor, dims: tuple[int, ...]) -> Tensor:
+    """``x.permute(dims)`` copied to a contiguous tensor, for ``dims`` that keep the last dimension last: bitwise
+    the same values and gradients, moving each row of the last dimension as one element where it is 8 or 16
+    bytes long (``_permute_copy``)."""
+    if dims[-1] != x.dim() - 1:
+        raise ValueError(f"permute_runs keeps the last dimension last, got dims {dims} for {x.dim()} dimensions")
+    return _PermuteRuns.apply(x, dims)
+
+
 _F = TypeVar("_F", bound=Callable[..., Tensor])
 
 
@@ -203,7 +245,9 @@ def attend(q: Tensor, entities: Tensor, heads: int) -> Tensor:
         (zeros when E = 0). Feature-major because the layouts the scores and the pooling need (owners x heads
         innermost) keep the heads innermost too: a head-major q or result is a copy that reads every element from
         its own cache line, ~4x slower than one of runs of heads (8 against 2 ms for the critic's [12, 12288, 20]
-        at N = 12, AMD EPYC, one thread), and in the backward pass again.
+        at N = 12, AMD EPYC, one thread), and in the backward pass again. The owner <-> sample transposes move
+        each run of heads as one element (``permute_runs``): at N = 12, hidden 64, batch 1024 that made the update
+        1.05x faster in fp32 and 1.12x in bf16 (AMD EPYC with avx512_bf16, one thread, interleaved).
 
     Runs in fp32 even under a bf16 autocast: its matmuls are batches of [E x F] @ [F x O*heads] with F = 3-5,
     too small for bf16 units, and a bf16 softmax over them costs conversions (measured slower, N = 12).
@@ -216,19 +260,19 @@ def attend(q: Tensor, entities: Tensor, heads: int) -> Tensor:
     scaled = x * (1.0 / math.sqrt(features))
     q4 = q.reshape(owners, samples, features, heads)
     if entities.dim() == 3:  # shared: [S, E, F] x [S, F, O*heads], owners x heads innermost
-        keys = q4.permute(1, 2, 0, 3).reshape(samples, features, owners * heads)
+        keys = permute_runs(q4, (1, 2, 0, 3)).view(samples, features, owners * heads)
         weights = torch.softmax(torch.bmm(scaled, keys), 1)  # [S, E, O*heads]
         pooled = torch.bmm(x.transpose(1, 2), weights)  # [S, F, O*heads]
-        return pooled.view(samples, features, owners, heads).permute(2, 0, 1, 3).reshape(q.shape)
+        return permute_runs(pooled.view(samples, features, owners, heads), (2, 0, 1, 3)).view(q.shape)
     sets = entities.shape[1]  # entity sets per owner: S, or S / K with K queries each
     if samples % sets:
         raise ValueError(f"attend: {samples} queries per owner do not split evenly over {sets} entity sets")
-    group = samples // sets * heads  # queries per entity set
-    per_set = q4.reshape(owners * sets, group // heads, features, heads)  # [O*S, K, F, heads]
-    keys = per_set.transpose(1, 2).reshape(owners * sets, features, group)  # [O*S, F, K*heads], a view for K = 1
+    k = samples // sets  # queries per entity set
+    per_set = q4.reshape(owners * sets, k, features, heads)  # [O*S, K, F, heads]
+    keys = (permute_runs(per_set, (0, 2, 1, 3)) if k > 1 else per_set).reshape(owners * sets, features, k * heads)
     weights = torch.softmax(torch.bmm(scaled, keys), 1)  # [O*S, E, K*heads]
-    pooled = torch.bmm(x.transpose(1, 2), weights)  # [O*S, F, K*heads]
-    return pooled.view(-1, features, group // heads, heads).transpose(1, 2).reshape(q.shape)  # a view for K = 1
+    pooled = torch.bmm(x.transpose(1, 2), weights).view(-1, features, k, heads)  # [O*S, F, K, heads]
+    return (permute_runs(pooled, (0, 2, 1, 3)) if k > 1 else pooled).view(q.shape)
 
 
 class EntityAttention(nn.Module):

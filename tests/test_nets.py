@@ -28,6 +28,7 @@ from edpc_ray.nets import (
     gumbel_softmax,
     observed,
     owner_slice,
+    permute_runs,
     value_output,
 )
 
@@ -349,6 +350,32 @@ def test_attend_shares_one_entity_set_among_consecutive_queries() -> None:
     torch.testing.assert_close(attend(q, x, heads), attend(q, copies, heads))
     with pytest.raises(ValueError, match="do not split evenly"):
         attend(q[:, :-1], x, heads)
+
+
+@pytest.mark.parametrize(
+    ("width", "dtype"), [(4, torch.float32), (2, torch.float32), (4, torch.bfloat16), (3, torch.float32)]
+)
+def test_permute_runs_moves_the_bits_of_values_and_gradients_unchanged(width: int, dtype: torch.dtype) -> None:
+    """``permute_runs`` is ``permute(...).contiguous()`` bit for bit, forward and backward, whether its rows are
+    moved as 16- or 8-byte elements (4 or 2 fp32, 4 bf16) or, 12 bytes, as they are; any bit pattern (NaNs,
+    subnormals) survives; a gradient whose rows are not aligned (sliced from a wider one) takes the same path."""
+    g = torch.Generator().manual_seed(0)
+    bits = torch.randint(-(2**15), 2**15, (3, 7, 5, width * 2 if dtype == torch.float32 else width), generator=g)
+    x = bits.to(torch.int16).view(dtype)  # every bit pattern, NaNs and subnormals included
+    dims = (1, 2, 0, 3)
+    assert torch.equal(permute_runs(x, dims).view(torch.int16), x.permute(dims).contiguous().view(torch.int16))
+    x = torch.randn(3, 7, 5, width, generator=g).to(dtype).requires_grad_(True)
+    wide = torch.randn(7, 5, 3, width + 1, generator=g).to(dtype)  # the gradient: a slice of it, misaligned rows
+    grads = []
+    for fn in (permute_runs, lambda t, d: t.permute(d).contiguous()):
+        x.grad = None
+        y = fn(x, dims)
+        assert y.is_contiguous() and y.shape == (7, 5, 3, width)
+        y.backward(wide[..., :width])
+        grads.append(x.grad.clone())
+    assert torch.equal(grads[0].view(torch.int16), grads[1].view(torch.int16))
+    with pytest.raises(ValueError, match="keeps the last dimension last"):
+        permute_runs(x, (3, 1, 2, 0))
 
 
 def test_single_agent_game_has_no_other_context() -> None:
