@@ -410,6 +410,17 @@ class Critic(nn.Module):
         return self(obs, actions, owner_agents, own_actions=eye.expand(len(owner_agents), actions.shape[0], -1, -1))
 
 
+def _own_tokens(h: Tensor, owner_agents: Tensor) -> Tensor:
+    """h [O, M, N, H] -> [O, M, H], owner o's own agent's token h[o, :, owner_agents[o]], selected as rows of the
+    flat h: index_select's backward adds whole rows into the gradient, where gather's scatter_add goes element by
+    element (~3x the cost at N = 12, batch 1024, hidden 64: 6-12 against 20-22 ms, AMD EPYC, one thread)."""
+    owners, m, n, hidden = h.shape
+    device = h.device
+    rows = torch.arange(owners, device=device).unsqueeze(1) * (m * n) + owner_agents.unsqueeze(1)
+    rows = (rows + torch.arange(m, device=device) * n).view(-1)  # [O * M]: row (o, m, owner_agents[o])
+    return h.reshape(-1, hidden).index_select(0, rows).view(owners, m, hidden)
+
+
 def _per_candidate(x: Tensor, k: int) -> Tensor:
     """[O, M, ...] -> [O, M, k, ...], the same for each of k candidate own actions (a view)."""
     return x.unsqueeze(2).expand(x.shape[0], x.shape[1], k, *x.shape[2:])
@@ -455,8 +466,7 @@ class AttentionCritic(Critic):
         with torch.set_grad_enabled(torch.is_grad_enabled() and track):
             h = enc.encode(enc.self_embed.shared(self_in, relu=True), obs.foods, obs.others)  # [O, M, N, H]
         if own_actions is None:
-            index = owner_agents.view(-1, 1, 1, 1).expand(-1, h.shape[1], 1, h.shape[-1])
-            h_own = h.gather(2, index).squeeze(2)  # [O, M, H]
+            h_own = _own_tokens(h, owner_agents)  # [O, M, H]
         else:
             own = _per_owner(obs, owner_agents)
             if own_actions.dim() == 4:  # K candidates: K own tokens per sample, [O, M, K, H]
