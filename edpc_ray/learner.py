@@ -81,8 +81,9 @@ def resolve_dtype(dtype: str, device: torch.device, flags: frozenset[str] | None
     bf16 learned worse (``bench learn`` at N = 3, sigma = 3: 0.74 +- 0.025 over 8 runs against 0.80 +- 0.01 over 4
     fp32 runs on the same CPU, 3 of the 8 below each of 16 fp32 runs on two CPUs) for 1.06-1.35x the update rate
     at the learner's shapes. Since two precision fixes (2026-12-25: ``nets.agent_attention`` and the Gumbel noise in
-    fp32) bf16 learns as fp32 does at that cell (0.83 +- 0.01 against 0.83 +- 0.00 over 4 seeds), but it still buys
-    only that speed there. ``flags`` (/proc/cpuinfo's) do not change a CPU's answer: fp32 whatever its units."""
+    fp32) bf16 learns as fp32 does at every ``bench learn`` cell (10 runs at N = 3, 6 and sigma = 0, 3, paired
+    final +0.00 +- 0.01), so the reason left is speed: at the learner's shapes bf16 is 0.95x / 1.10x / 1.36x fp32
+    at N = 3 / 6 / 12 there. ``flags`` (/proc/cpuinfo's) do not change a CPU's answer: fp32 whatever its units."""
     if dtype == "auto":
         return "bfloat16" if device.type == "cuda" and native_bf16(device, flags) else "float32"
     return dtype
