@@ -7,6 +7,9 @@ forced back to fp32. Prints, per variant: mean |dQ|, the share of samples whose 
 bias of max_a Q (bf16 - fp32), and the policy's argmax disagreement.
 
     PYTHONPATH=. python results/learn/scripts/2026-12-25_bf16_precision.py --updates 6000
+
+``--agents 12 --both`` (added later that day): the same at N = 12, the Q table and then the gradient comparison of
+``--parts`` on one trained individual.
 """
 
 from __future__ import annotations
@@ -76,10 +79,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--gradients", action="store_true", help="the gradient comparison only")
     parser.add_argument("--parts", nargs="+", default=["none"], help="with --gradients: fp32 parts to compare")
+    parser.add_argument("--agents", type=int, default=3)
+    parser.add_argument("--both", action="store_true", help="the Q table, then the gradient comparison")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    learner = LearnerConfig(replay_capacity=2_500_000)
-    ind = Individual(GameConfig(n_agents=3, noise_rate=3.0), learner, IndividualConfig(n_envs=32), seed=args.seed)
+    learner = LearnerConfig(replay_capacity=2_500_000, dtype="float32")
+    game = GameConfig(n_agents=args.agents, noise_rate=3.0)
+    ind = Individual(game, learner, IndividualConfig(n_envs=32), seed=args.seed)
     start = time.perf_counter()
     while ind.updates < args.updates:
         ind.train(640)
@@ -152,6 +158,10 @@ def main() -> None:
             f"{part:<22} {dq:>10.4f} {flip:>15.2%} {bias:>+9.4f} {dq_t:>12.4f} {bias_t:>+16.4f} {flip_p:>22.2%}",
             flush=True,
         )
+    if args.both:
+        for part in args.parts:
+            print(f"fp32 part under the autocast: {part}")
+            gradient_report(ind, part=part)
 
 
 def gradient_report(ind: Individual, batches: int = 4, part: str = "none") -> None:
