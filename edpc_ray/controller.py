@@ -213,6 +213,7 @@ class Controller:
         done, start = 0, time.perf_counter()
         last_print = -math.inf
         rounds: list[list[tuple[int, float, float]]] = [[] for _ in range(len(self.population))]
+        dtypes: list[str] = []  # what each individual's updates ran in (learner.dtype as its device resolved it)
         while done < episodes:
             # a target, not an increment: an individual that fell back to an older checkpoint catches up
             target = min(done + chunk, episodes)
@@ -225,6 +226,10 @@ class Controller:
                 for updates, idle, source in r.repairs:  # learner.idle_repair_every
                     self.say(f"stage {stage_number}/{len(self.stages)} N={n_agents} ind {k}: after {updates} updates "
                              f"idle agent {idle} <- copy of agent {source}")  # fmt: skip
+            if not dtypes:
+                dtypes = [r.dtype for r in reports]
+                self.say(f"stage {stage_number}/{len(self.stages)} N={n_agents}: learners update in "
+                         f"{', '.join(sorted(set(dtypes)))} (learner.dtype={c.learner.dtype})")  # fmt: skip
             elapsed = time.perf_counter() - start
             if self.log:
                 self.log.train(stage_index, n_agents, reports)
@@ -239,7 +244,8 @@ class Controller:
                     )
         curve = {
             "stage": stage_index, "n_agents": n_agents, "episodes": done,
-            "wall_s": round(time.perf_counter() - start, 1), "individuals": [compress_curve(r) for r in rounds],
+            "wall_s": round(time.perf_counter() - start, 1), "dtypes": dtypes,
+            "individuals": [compress_curve(r) for r in rounds],
         }  # fmt: skip
         return done, curve
 

@@ -56,6 +56,7 @@ class TrainReport:
     agent_true_rewards: tuple[float, ...]  # per agent, mean true episode reward
     curve: tuple[tuple[int, float, float], ...] = field(default=())  # (episodes so far, noisy, true) per round
     repairs: tuple[tuple[int, int, int], ...] = field(default=())  # (updates so far, idle agent, its source)
+    dtype: str = ""  # what the updates ran in on this individual's device: learner.dtype resolved (resolve_dtype)
 
 
 class Individual:
@@ -143,7 +144,7 @@ class Individual:
             tally.add(episode, self.episodes_done)  # a point of the learning curve per round
             if every and self.updates // every > updates_before // every:  # at a round's end: a checkpoint sees none
                 tally.repairs += self.repair_idle(derive_seed(self.seed, "idle_repair", self.updates // every))
-        return tally.report(self.game.episode_length, self.updates)
+        return tally.report(self.game.episode_length, self.updates, self.learner.dtype)
 
     def repair_idle(self, seed: int) -> list[tuple[int, int, int]]:
         """Reward-guided mutation inside the set: every idle agent becomes a copy of the agent that ends most often
@@ -333,7 +334,7 @@ class _Tally:
         self.episodes += episode.reward.shape[0]
         self.curve.append((episodes_done, episode.reward.mean().item(), episode.true_reward.mean().item()))
 
-    def report(self, episode_length: int, updates: int) -> TrainReport:
+    def report(self, episode_length: int, updates: int, dtype: str) -> TrainReport:
         wall = max(time.perf_counter() - self.start, 1e-9)
         n, steps, n_updates = self.episodes, self.episodes * episode_length, updates - self.updates_before
         mean_losses = mean_of_made(self.losses)
@@ -343,7 +344,7 @@ class _Tally:
             updates_per_s=n_updates / wall,
             critic_loss=float(mean_losses[0]), actor_loss=float(mean_losses[1]), nature_loss=float(mean_losses[2]),
             mean_reward=float((self.reward / n).mean()) if n else math.nan, mean_true_reward=float(np.mean(agent_true)),
-            agent_true_rewards=tuple(agent_true), curve=tuple(self.curve), repairs=tuple(self.repairs),
+            agent_true_rewards=tuple(agent_true), curve=tuple(self.curve), repairs=tuple(self.repairs), dtype=dtype,
         )  # fmt: skip
 
 

@@ -8,7 +8,8 @@ import torch
 from mlflow.tracking import MlflowClient
 from safetensors.numpy import load_file
 
-from edpc_ray.controller import Controller, RunSummary
+from edpc_ray.controller import RECORD, Controller, RunSummary
+from edpc_ray.learner import resolve_dtype
 from edpc_ray.population import LocalPopulation
 from edpc_ray.storage import Storage
 from tests.conftest import smoke_config
@@ -58,6 +59,10 @@ def test_two_stage_run_ships_agents_bit_identical_and_logs_to_mlflow(ray_local, 
     assert run.info.status == "FINISHED"
     assert run.data.tags["algorithm"] == algorithm
     assert run.data.tags["noise_rate"] == "3.0"
+    dtype = resolve_dtype("auto", torch.device("cpu"))  # what auto ran in here
+    assert run.data.tags["learner_dtype"] == dtype
+    curves = Storage(summary.run_dir).load_json(RECORD)["curves"]  # and the run's record says so per stage
+    assert [c["dtypes"] for c in curves] == [[dtype] * 3] * 2
     assert run.data.params["learner.variant"] == ("ra_maddpg" if algorithm == "edpc" else "a_maddpg")
     assert run.data.metrics["test/mean_reward"] == pytest.approx(summary.best_test_reward)
     history = client.get_metric_history(run.info.run_id, "train/N3/ind0/true_reward")

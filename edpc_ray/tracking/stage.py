@@ -27,6 +27,7 @@ class StageLogger:
         self.run_episodes = 0
         self.stage_offset: dict[int, int] = {}
         self.last_step: dict[str, int] = {}  # highest step logged per key: each (key, step) is logged once
+        self.dtype_tag = ""  # the learner_dtype tag as last set
 
     def resume(self, run_episodes: int) -> None:
         """Continue a run: its step from ``run_episodes`` (the finished stages'), after the points it already has."""
@@ -63,6 +64,7 @@ class StageLogger:
             ]  # fmt: skip
             if r.repairs:  # idle agents copied over in this call (learner.idle_repair_every)
                 metrics.append((f"{prefix}/idle_repairs", len(r.repairs), last))
+        self._dtype_tag(reports)
         episodes_in_stage = max(r.curve[-1][0] for r in reports)
         self.run_episodes = offset + episodes_in_stage
         mean_true = float(np.mean([r.mean_true_reward for r in reports]))
@@ -71,6 +73,16 @@ class StageLogger:
             ("train/n_agents", n_agents, self.run_episodes),
         ]
         self._log(metrics)
+
+    def _dtype_tag(self, reports: list[Any]) -> None:
+        """Tag ``learner_dtype``: what the updates ran in, ``learner.dtype`` as each individual's device resolved
+        it (``auto`` is bf16 where the device runs bf16 natively, fp32 elsewhere, so the config alone does not say);
+        ``ind0=float32 ind1=bfloat16 ...`` where a mixed cluster resolved it differently."""
+        dtypes = [r.dtype for r in reports]
+        tag = dtypes[0] if len(set(dtypes)) == 1 else " ".join(f"ind{k}={d}" for k, d in enumerate(dtypes))
+        if tag and tag != self.dtype_tag:
+            self.client.set_tag(self.run_id, "learner_dtype", tag)
+            self.dtype_tag = tag
 
     def stage_end(self, stage: int) -> None:
         """A learning-curve plot of the stage (true and noisy reward per individual)."""
