@@ -56,7 +56,7 @@ class TrainReport:
     agent_true_rewards: tuple[float, ...]  # per agent, mean true episode reward
     curve: tuple[tuple[int, float, float], ...] = field(default=())  # (episodes so far, noisy, true) per round
     repairs: tuple[tuple[int, int, int], ...] = field(default=())  # (updates so far, idle agent, its source)
-    dtype: str = ""  # what the updates ran in on this individual's device: learner.dtype resolved (resolve_dtype)
+    dtype: str = ""  # what the updates ran in: learner.dtype resolved ("float32" or "bfloat16"; resolve_dtype)
 
 
 class Individual:

@@ -412,3 +412,9 @@ def test_idle_repair_that_copies_nothing_leaves_training_unchanged() -> None:
     assert ra.updates >= 6 and ra.repairs == ()
     assert _numbers(ra) == _numbers(rb)
     assert (a.validate(16) == b.validate(16)).all()
+
+
+@pytest.mark.parametrize(("dtype", "ran"), [("auto", "float32"), ("bfloat16", "bfloat16")])
+def test_train_reports_the_dtype_its_updates_ran_in(dtype: str, ran: str) -> None:
+    report = _individual(dtype=dtype, warmup_transitions=64).train(8)  # 8 games of 25 steps: 3 updates
+    assert report.updates > 0 and report.dtype == ran
