@@ -213,7 +213,7 @@ class Controller:
         done, start = 0, time.perf_counter()
         last_print = -math.inf
         rounds: list[list[tuple[int, float, float]]] = [[] for _ in range(len(self.population))]
-        dtypes: list[str] = []  # what each individual's updates ran in (learner.dtype resolved: resolve_dtype)
+        dtypes: list[str] = []  # what each individual's updates ran in (learner.dtype as its device resolved it)
         while done < episodes:
             # a target, not an increment: an individual that fell back to an older checkpoint catches up
             target = min(done + chunk, episodes)

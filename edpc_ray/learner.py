@@ -75,20 +75,19 @@ def native_bf16(device: torch.device, flags: frozenset[str] | None = None) -> bo
     return any(f in flags for f in NATIVE_BF16_FLAGS)
 
 
-def resolve_dtype(dtype: str) -> str:
-    """``learner.dtype`` -> "float32" or "bfloat16"; "auto" is fp32 on every device. bf16 is one setting away
-    (``learner.dtype=bfloat16``), fast where ``native_bf16``.
-
-    Why not bf16 where it is native (README, Learning, "bf16 and learning"; a CPU with avx512_bf16, AMD EPYC):
-    since two precision fixes (2026-12-25: ``nets.agent_attention`` and the Gumbel noise in fp32) bf16 learns as
-    fp32 does at every ``bench learn`` cell, N = 3 and 6 (10 runs, paired final +0.00 +- 0.01), but at N = 12, the
-    stage that is most of a run, it learns worse: runs P1 and P2 (2026-12-25) end at 0.58 / 0.57 of the way from
-    random to scripted against fp32's 0.64 / 0.67 on the same seeds, the gap opening after 3,000 updates. On CUDA
-    the autocast rounds every matmul's output to bf16 the same way (unmeasured there), so "auto" is fp32 on CUDA
-    too since then (bf16 on CUDA with compute capability >= 8 before). At the learner's shapes bf16 is also only
-    0.95x / 1.10x / 1.36x fp32's update rate on that CPU at N = 3 / 6 / 12."""
+def resolve_dtype(dtype: str, device: torch.device, flags: frozenset[str] | None = None) -> str:
+    """``learner.dtype`` -> "float32" or "bfloat16". "auto" is bf16 on CUDA where it is native (compute capability
+    >= 8) and fp32 on every CPU, native bf16 or not: measured on a CPU with avx512_bf16 (2026-12-24, AMD EPYC),
+    bf16 learned worse (``bench learn`` at N = 3, sigma = 3: 0.74 +- 0.025 over 8 runs against 0.80 +- 0.01 over 4
+    fp32 runs on the same CPU, 3 of the 8 below each of 16 fp32 runs on two CPUs) for 1.06-1.35x the update rate
+    at the learner's shapes. Since two precision fixes (2026-12-25: ``nets.agent_attention`` and the Gumbel noise in
+    fp32) bf16 learns as fp32 does at every ``bench learn`` cell (10 runs at N = 3, 6 and sigma = 0, 3, paired
+    final +0.00 +- 0.01); at N = 12 three seed pairs (runs P1-P3) differ by -0.06 / -0.10 / +0.04 on the final,
+    -0.04 +- 0.04, no clear difference. The reason left is speed: at the learner's shapes bf16 is 0.95x / 1.10x /
+    1.36x fp32 at N = 3 / 6 / 12 there. ``flags`` (/proc/cpuinfo's) do not change a CPU's answer: fp32 whatever its
+    units."""
     if dtype == "auto":
-        return "float32"
+        return "bfloat16" if device.type == "cuda" and native_bf16(device, flags) else "float32"
     return dtype
 
 
@@ -178,7 +177,7 @@ class AgentSetLearner(nn.Module):
         prepare_process(device)  # the allocator (once per process; CPU only)
         self.config, self.n_agents, self.n_foods = config, n_agents, n_foods
         self.generator, self.device = generator, device
-        self.dtype = resolve_dtype(config.dtype)  # what the update's autocast runs in
+        self.dtype = resolve_dtype(config.dtype, device)  # what the update's autocast runs in
         self.policy, self.critic, nature = build_networks(
             config.attention, n_agents, n_agents, n_foods, config.hidden,
             food_relations=config.food_relations, entity_embed=config.entity_embed,

@@ -40,8 +40,8 @@ CriticStep = Callable[[Batch, torch.Tensor], tuple[float, float]]
 
 def _learner(**overrides: object) -> AgentSetLearner:
     # fp32 unless a test asks: the exact-math checks compare against fp32 references (dtype="auto" was bf16 on
-    # CPUs with avx512_bf16/AMX until 2026-12-24, and on CUDA until 2026-12-25); MADDPG's update (the defaults
-    # these tests were written for) unless a test asks for the greedy setting's parts, which have tests of their own
+    # CPUs with avx512_bf16/AMX until 2026-12-24, and is on CUDA); MADDPG's update (the defaults these tests were
+    # written for) unless a test asks for the greedy setting's parts, which have tests of their own below
     config = LearnerConfig(**{**MADDPG_UPDATE, "hidden": 16, "batch_size": SAMPLES, "dtype": "float32", **overrides})
     return AgentSetLearner(config, N_AGENTS, N_FOODS, torch.Generator().manual_seed(1), torch.device("cpu"),
                            init_generator=torch.Generator().manual_seed(0))  # fmt: skip
@@ -389,15 +389,17 @@ def test_cpu_flags_and_native_bf16_detection(tmp_path) -> None:
     cpu = torch.device("cpu")
     assert native_bf16(cpu, cpu_flags(amx)) and not native_bf16(cpu, cpu_flags(plain))
     assert native_bf16(cpu, frozenset({"amx_bf16"})) and native_bf16(cpu, frozenset({"avx512_bf16"}))
-    assert resolve_dtype("auto") == resolve_dtype("float32") == "float32"  # native or not: fp32 learns better at N = 12
-    assert resolve_dtype("bfloat16") == "bfloat16"  # asked for explicitly: honoured, native or emulated
+    assert resolve_dtype("auto", cpu, cpu_flags(amx)) == "float32"  # native, but bf16 gains little on a CPU
+    assert resolve_dtype("auto", cpu, cpu_flags(plain)) == "float32"
+    assert resolve_dtype("float32", cpu, cpu_flags(amx)) == "float32"
+    assert resolve_dtype("bfloat16", cpu, cpu_flags(plain)) == "bfloat16"  # asked for explicitly: honoured
     if not torch.cuda.is_available():
         assert not native_bf16(torch.device("cuda"), frozenset({"amx_bf16"}))
 
 
-def test_auto_dtype_is_float32() -> None:
+def test_auto_dtype_follows_this_machine() -> None:
     learner = _learner(dtype="auto")
-    assert learner.dtype == "float32"  # on every device (resolve_dtype); bf16 only when asked for
+    assert learner.dtype == "float32"  # on every CPU (resolve_dtype); bf16 only when asked for
     assert LearnerConfig().dtype == "auto"
 
 

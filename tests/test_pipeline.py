@@ -59,7 +59,7 @@ def test_two_stage_run_ships_agents_bit_identical_and_logs_to_mlflow(ray_local, 
     assert run.info.status == "FINISHED"
     assert run.data.tags["algorithm"] == algorithm
     assert run.data.tags["noise_rate"] == "3.0"
-    dtype = resolve_dtype("auto")  # what auto ran in
+    dtype = resolve_dtype("auto", torch.device("cpu"))  # what auto ran in here
     assert run.data.tags["learner_dtype"] == dtype
     curves = Storage(summary.run_dir).load_json(RECORD)["curves"]  # and the run's record says so per stage
     assert [c["dtypes"] for c in curves] == [[dtype] * 3] * 2

@@ -35,8 +35,7 @@ learner:
   lr_actor: 3.0e-3
   lr_nature: 1.0e-2
   # dtype: every record was made with `auto` on the AMX Xeon, which then picked bf16; `auto` is fp32 on every CPU
-  # since 2026-12-24 and every device since 2026-12-25 (README, Learning), so a rerun trains in fp32 unless given
-  # --set learner.dtype=bfloat16
+  # since 2026-12-24 (README, Learning), so a rerun trains in fp32 unless given --set learner.dtype=bfloat16
   # (fast only on a CPU with AMX or avx512_bf16; emulated, ~100x slower, elsewhere)
   # the learner every record in results/repro/ was made with (the defaults have changed since: README, Learning)
   gamma: 0.95

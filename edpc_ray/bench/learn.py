@@ -269,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = args.seeds or [args.seed]
     print(machine_header("learn"), flush=True)
     print(f"learner: {learner}", flush=True)
-    print(f"learner dtype here: {resolve_dtype(learner.dtype)}", flush=True)
+    print(f"learner dtype here: {resolve_dtype(learner.dtype, torch.device('cpu'))}", flush=True)
     if "lr_decay_updates" not in overrides:
         print("learning rates: constant for the first half of each cell's update budget, then linear down to "
               f"{learner.lr_final:g}x at its end (the stage schedule; --set lr_decay_updates=0: constant)",

@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
+import torch
+
 from edpc_ray.config import RunConfig, load_config
 from edpc_ray.individual import EVAL_BATCH
 from edpc_ray.learner import resolve_dtype
@@ -118,7 +120,7 @@ def format_projection(config: RunConfig, costs: list[StageCost], rates: dict[int
         f"{c.individual.torch_threads} thread(s) on {cores} cores (time share x{share(c, cores):.2f}); "
         f"{c.individual.n_envs} games, hidden {c.learner.hidden}, batch {c.learner.batch_size}, update every "
         f"{c.learner.update_every} transitions, learner dtype {c.learner.dtype} "
-        f"({resolve_dtype(c.learner.dtype)} here)",
+        f"({resolve_dtype(c.learner.dtype, torch.device(c.individual.device))} here)",
         f"{'stage':>5} {'N':>3} {'episodes':>9} {'updates':>8} {'s/round':>8} {'eval ms/ep':>10} "
         f"{'one individual':>14} {'stage wall':>10} {'validate/test':>13}",
     ]

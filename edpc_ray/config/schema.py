@@ -186,9 +186,9 @@ class LearnerConfig(_Section):
     )  # fmt: skip
     dtype: Dtype = Field(
         "auto",
-        description="auto (fp32 on every device: bf16 learned worse at N = 12; README, Learning, 'bf16 and "
-        "learning'; the run's MLflow tag learner_dtype says what ran) | float32 | bfloat16 (on a CPU fast only with "
-        "avx512_bf16 or AMX: elsewhere emulated, ~100x slower than fp32)",
+        description="auto (bf16 on CUDA with compute capability >= 8, fp32 on every CPU: README, Learning, 'bf16 "
+        "and learning'; the run's MLflow tag learner_dtype says which ran) | float32 | bfloat16 (on a CPU fast only "
+        "with avx512_bf16 or AMX: elsewhere emulated, ~100x slower than fp32)",
     )
     food_relations: bool = Field(
         True, description="attention: each food also carries the nearest other agent's distance to it"

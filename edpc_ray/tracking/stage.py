@@ -75,9 +75,9 @@ class StageLogger:
         self._log(metrics)
 
     def _dtype_tag(self, reports: list[Any]) -> None:
-        """Tag ``learner_dtype``: what the updates ran in, ``learner.dtype`` as each individual resolved it
-        (``auto`` has meant bf16 on some devices, so the config alone does not say); ``ind0=float32 ind1=bfloat16
-        ...`` where individuals differed."""
+        """Tag ``learner_dtype``: what the updates ran in, ``learner.dtype`` as each individual's device resolved
+        it (``auto`` is bf16 on CUDA and fp32 on a CPU, so the config alone does not say); ``ind0=float32
+        ind1=bfloat16 ...`` where individuals resolved it differently (a cluster of GPU and CPU nodes)."""
         dtypes = [r.dtype for r in reports]
         tag = dtypes[0] if len(set(dtypes)) == 1 else " ".join(f"ind{k}={d}" for k, d in enumerate(dtypes))
         if tag and tag != self.dtype_tag:
