@@ -199,40 +199,39 @@ def test_stores_without_a_server_are_not_checked():
         check_tracking_server(uri, timeout_s=0.01)
 
 
-def test_stage_logger_logs_idle_repairs_where_a_train_call_made_them(tmp_path):
+def _train_report(**fields: object):
+    """A TrainReport of one round of 32 games at N = 3, with ``fields`` set."""
     from edpc_ray.individual import TrainReport
+
+    nan = float("nan")
+    return TrainReport(**{
+        "episodes": 32, "env_steps": 800, "updates": 8, "wall_s": 1.0, "env_steps_per_s": 800.0,
+        "updates_per_s": 8.0, "critic_loss": 1.0, "actor_loss": nan, "nature_loss": nan, "mean_reward": 0.0,
+        "mean_true_reward": 0.0, "agent_true_rewards": (0.0, 0.0, 0.0), "curve": ((32, 0.0, 0.0),), **fields,
+    })  # fmt: skip
+
+
+def test_stage_logger_logs_idle_repairs_where_a_train_call_made_them(tmp_path):
     from edpc_ray.tracking.stage import StageLogger
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     client = MlflowClient(uri)
     run_id = client.create_run(client.create_experiment("repairs")).info.run_id
-    nan = float("nan")
-
-    def report(repairs):
-        return TrainReport(episodes=32, env_steps=800, updates=8, wall_s=1.0, env_steps_per_s=800.0,
-                           updates_per_s=8.0, critic_loss=1.0, actor_loss=nan, nature_loss=nan, mean_reward=0.0,
-                           mean_true_reward=0.0, agent_true_rewards=(0.0, 0.0, 0.0), curve=((32, 0.0, 0.0),),
-                           repairs=repairs)  # fmt: skip
-
-    StageLogger(uri, run_id, [3]).train(0, 3, [report(()), report(((1000, 2, 0), (1000, 1, 0)))])
+    reports = [_train_report(repairs=()), _train_report(repairs=((1000, 2, 0), (1000, 1, 0)))]
+    StageLogger(uri, run_id, [3]).train(0, 3, reports)
     metrics = client.get_run(run_id).data.metrics
     assert metrics["train/N3/ind1/idle_repairs"] == 2 and "train/N3/ind0/idle_repairs" not in metrics
 
 
 def test_stage_logger_tags_the_dtype_the_learners_ran_in(tmp_path):
-    from edpc_ray.individual import TrainReport
     from edpc_ray.tracking.stage import StageLogger
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     client = MlflowClient(uri)
     experiment = client.create_experiment("dtypes")
-    nan = float("nan")
 
     def report(dtype):
-        return TrainReport(episodes=32, env_steps=800, updates=8, wall_s=1.0, env_steps_per_s=800.0,
-                           updates_per_s=8.0, critic_loss=1.0, actor_loss=nan, nature_loss=nan, mean_reward=0.0,
-                           mean_true_reward=0.0, agent_true_rewards=(0.0, 0.0, 0.0), curve=((32, 0.0, 0.0),),
-                           dtype=dtype)  # fmt: skip
+        return _train_report(dtype=dtype)
 
     same, mixed = (client.create_run(experiment).info.run_id for _ in range(2))
     StageLogger(uri, same, [3]).train(0, 3, [report("bfloat16"), report("bfloat16")])
