@@ -269,8 +269,10 @@ class AgentSetLearner(nn.Module):
                     r_hat = self.nature_target(batch.obs, batch.actions, self.owner_agents).float()
             reward = r_hat  # eq. 11: the nature actor's reward replaces the received one
         y = self.critic_target_value(batch, reward + later, discount)
-        q_mean, critic_loss = self.critic_step(batch, y)
-        actor_loss = self.actor_step(batch) if actor else float("nan")
+        cfg = self.config
+        shared = actor and cfg.actor_gradient != "gumbel" and cfg.actor_values == "before_critic_step"
+        q_mean, critic_loss, q_all = self.critic_step(batch, y, own_action_values=shared)
+        actor_loss = self.actor_step(batch, q_all) if actor else float("nan")
         for _, online, target in self.roles():
             polyak_update(online, target, self.config.tau)
         return UpdateStats(critic_loss, actor_loss, nature_loss, q_mean, nature_mean)
@@ -339,18 +341,29 @@ class AgentSetLearner(nn.Module):
                     next_q = values.gather(-1, best.unsqueeze(-1)).squeeze(-1)
         return reward + (self.config.gamma if discount is None else discount) * next_q.float()
 
-    def critic_step(self, batch: Batch, y: Tensor) -> tuple[float, float]:
-        """Eq. 10: minimise (y - Q_i(s, a))^2, summed over agents. Returns (mean Q, loss per agent)."""
+    def critic_step(
+        self, batch: Batch, y: Tensor, own_action_values: bool = False
+    ) -> tuple[float, float, Tensor | None]:
+        """Eq. 10: minimise (y - Q_i(s, a))^2, summed over agents. Returns (mean Q, loss per agent, and with
+        ``own_action_values`` Q_i at each one-hot own action [N, M, 5] from the critic before its step, the
+        greedy / expected actor's input, computed in the same forward pass; else None)."""
+        q_all = None
         with self._autocast():
-            q = self.critic(batch.obs, batch.actions, self.owner_agents).float()
+            if own_action_values:
+                q, q_all = self.critic.values_and_own_action_values(batch.obs, batch.actions, self.owner_agents)
+                q_all = q_all.float()
+            else:
+                q = self.critic(batch.obs, batch.actions, self.owner_agents)
+            q = q.float()
         loss = (q - y).square().mean(1).sum()
         self._step("critic", loss)
-        return q.detach().mean().item(), loss.item() / self.n_agents
+        return q.detach().mean().item(), loss.item() / self.n_agents, q_all
 
-    def actor_step(self, batch: Batch) -> float:
+    def actor_step(self, batch: Batch, q_all: Tensor | None = None) -> float:
         """Eq. 9: ascend Q_i(s, a_1..pi_i(o_i)..a_N) (only agent i's own action from its current policy), with
         the critic frozen, plus the logit penalty and minus ``entropy_bonus`` x the policy's entropy. Returns the
-        loss per agent.
+        loss per agent. ``q_all`` [N, M, 5]: Q_i at each one-hot own action, given by the critic step
+        (``actor_values="before_critic_step"``); None: the critic computes it now.
 
         ``actor_gradient="gumbel"`` (MADDPG) evaluates Q at a Gumbel-softmax sample of pi_i and differentiates
         through the critic; ``"expected"`` ascends E_{a ~ pi_i}[Q_i(.., e_a, ..)] = sum_a pi_i(a|o_i) Q_i(.., e_a, ..)
@@ -366,8 +379,10 @@ class AgentSetLearner(nn.Module):
             with self._autocast():
                 logits = self.policy(batch.obs, self.owner_agents)  # [N, M, 5]
                 if cfg.actor_gradient != "gumbel":
-                    with torch.no_grad():  # Q at each one-hot own action: constants for the policy's gradient
-                        q_all = self.critic.own_action_values(batch.obs, batch.actions, self.owner_agents).float()
+                    if q_all is None:  # Q at each one-hot own action: constants for the policy's gradient
+                        with torch.no_grad():
+                            q_all = self.critic.own_action_values(batch.obs, batch.actions, self.owner_agents)
+                        q_all = q_all.float()
                     if cfg.actor_gradient == "expected":
                         q = (torch.softmax(logits.float(), -1) * q_all).sum(-1)  # [N, M]
                     else:  # greedy: q is the log-likelihood of the best action, so -q is the cross-entropy

@@ -406,8 +406,23 @@ class Critic(nn.Module):
     def own_action_values(self, obs: EntityObs | Observed, actions: Tensor, owner_agents: Tensor) -> Tensor:
         """Q_i with owner o's own action replaced by each of the 5 one-hot actions: [O, M, 5] (the input of
         ``actor_gradient="expected"``): ``forward`` with own_actions [O, M, 5, 5], the 5 candidates per sample."""
-        eye = torch.eye(N_ACTIONS, device=actions.device, dtype=actions.dtype)
-        return self(obs, actions, owner_agents, own_actions=eye.expand(len(owner_agents), actions.shape[0], -1, -1))
+        return self(obs, actions, owner_agents, own_actions=_one_hot_candidates(actions, len(owner_agents)))
+
+    def values_and_own_action_values(
+        self, obs: EntityObs | Observed, actions: Tensor, owner_agents: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """(Q_i(s, a) [O, M], as ``forward``, and ``own_action_values`` [O, M, 5] without a gradient), the same
+        values from the same weights (the critic step's Q and the greedy actor's input). Here computed apart;
+        ``AttentionCritic`` encodes every agent's token once for both."""
+        q = self(obs, actions, owner_agents)
+        with torch.no_grad():
+            return q, self.own_action_values(obs, actions, owner_agents)
+
+
+def _one_hot_candidates(actions: Tensor, owners: int) -> Tensor:
+    """The 5 one-hot own actions as K = 5 candidates per sample: [O, M, 5, 5] (a view)."""
+    eye = torch.eye(N_ACTIONS, device=actions.device, dtype=actions.dtype)
+    return eye.expand(owners, actions.shape[0], -1, -1)
 
 
 def _own_tokens(h: Tensor, owner_agents: Tensor) -> Tensor:
@@ -460,23 +475,44 @@ class AttentionCritic(Critic):
         own_actions [O, M, K, 5] are K candidates per sample -> [O, M, K]: the others' tokens are encoded once.
         """
         obs = observed(obs, self.food_relations)
-        self_in = torch.cat([obs.self_, actions], -1)  # [M, N, 9]
-        enc = self.encoder
         track = own_actions is None or any(p.requires_grad for p in self.parameters())
         with torch.set_grad_enabled(torch.is_grad_enabled() and track):
-            h = enc.encode(enc.self_embed.shared(self_in, relu=True), obs.foods, obs.others)  # [O, M, N, H]
+            h = self._tokens(obs, actions)  # [O, M, N, H]
         if own_actions is None:
-            h_own = _own_tokens(h, owner_agents)  # [O, M, H]
-        else:
-            own = _per_owner(obs, owner_agents)
-            if own_actions.dim() == 4:  # K candidates: K own tokens per sample, [O, M, K, H]
-                owners, m, k = own_actions.shape[:3]
-                self_in = torch.cat([_per_candidate(own.self_, k), own_actions], -1).view(owners, m * k, -1)
-                # the K tokens of a sample see the same entities: attention scores them as K x heads queries
-                h_own = enc(self_in, own.foods, own.others).view(owners, m, k, -1)
-            else:
-                h_own = enc(torch.cat([own.self_, own_actions], -1), own.foods, own.others)
-        return self.head(h, h_own, owner_agents)
+            return self.head(h, _own_tokens(h, owner_agents), owner_agents)
+        return self.head(h, self._own_action_tokens(obs, own_actions, owner_agents), owner_agents)
+
+    def values_and_own_action_values(
+        self, obs: EntityObs | Observed, actions: Tensor, owner_agents: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """``Critic.values_and_own_action_values`` from one encoding of every agent's token h_ij: Q_i(s, a) and
+        Q_i at each one-hot own action differ only in the own token (eq. 13 sums over j != i), so the second
+        re-encodes just the 5 candidate own tokens per sample. Bitwise what ``forward`` and ``own_action_values``
+        return, with one full encoding of the O x M x N tokens fewer."""
+        obs = observed(obs, self.food_relations)
+        h = self._tokens(obs, actions)
+        q = self.head(h, _own_tokens(h, owner_agents), owner_agents)
+        with torch.no_grad():
+            candidates = _one_hot_candidates(actions, len(owner_agents))
+            q_all = self.head(h.detach(), self._own_action_tokens(obs, candidates, owner_agents), owner_agents)
+        return q, q_all
+
+    def _tokens(self, obs: Observed, actions: Tensor) -> Tensor:
+        """h_ij = f_i([o_j, a_j]) of every agent j as each owner i encodes it: [O, M, N, H]."""
+        enc = self.encoder
+        self_in = torch.cat([obs.self_, actions], -1)  # [M, N, 9]
+        return enc.encode(enc.self_embed.shared(self_in, relu=True), obs.foods, obs.others)
+
+    def _own_action_tokens(self, obs: Observed, own_actions: Tensor, owner_agents: Tensor) -> Tensor:
+        """Owner o's own token with its action replaced: own_actions [O, M, 5] -> [O, M, H], or K candidates
+        per sample [O, M, K, 5] -> [O, M, K, H]."""
+        enc, own = self.encoder, _per_owner(obs, owner_agents)
+        if own_actions.dim() == 4:  # K candidates: K own tokens per sample, [O, M, K, H]
+            owners, m, k = own_actions.shape[:3]
+            self_in = torch.cat([_per_candidate(own.self_, k), own_actions], -1).view(owners, m * k, -1)
+            # the K tokens of a sample see the same entities: attention scores them as K x heads queries
+            return enc(self_in, own.foods, own.others).view(owners, m, k, -1)
+        return enc(torch.cat([own.self_, own_actions], -1), own.foods, own.others)
 
     def head(self, h: Tensor, h_own: Tensor, owner_agents: Tensor) -> Tensor:
         """Eqs. 12-15 from the encodings h [O, M, N, H] of every agent and h_own [O, M, H] of i -> [O, M]; or

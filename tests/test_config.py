@@ -102,7 +102,7 @@ def test_sections_built_directly_raise_config_errors_and_are_frozen():
         LearnerConfig(n_step=0)
     with pytest.raises(ConfigError, match=r"learner\.bootstrap must be one of policy, greedy, double"):
         LearnerConfig(bootstrap="max")
-    allowed = r"allowed: actor_delay, actor_gradient, actor_warmup, batch_size, bootstrap, "
+    allowed = r"allowed: actor_delay, actor_gradient, actor_values, actor_warmup, batch_size, bootstrap, "
     with pytest.raises(ConfigError, match=r"unknown key learner\.lrr in learner; " + allowed):
         LearnerConfig(lrr=1)
     with pytest.raises(ValueError, match="frozen"):

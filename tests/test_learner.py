@@ -35,7 +35,7 @@ from edpc_ray.process import keep_freed_memory
 from edpc_ray.replay import Batch, Chain
 
 N_AGENTS, N_FOODS, SAMPLES = 3, 3, 32
-CriticStep = Callable[[Batch, torch.Tensor], tuple[float, float]]
+CriticStep = Callable[..., tuple[float, float, torch.Tensor | None]]
 
 
 def _learner(**overrides: object) -> AgentSetLearner:
@@ -151,9 +151,9 @@ def test_critic_target_uses_nature_reward() -> None:
 
 
 def _recording(critic_step: CriticStep, seen: list[torch.Tensor]) -> CriticStep:
-    def record(batch: Batch, y: torch.Tensor) -> tuple[float, float]:
+    def record(batch: Batch, y: torch.Tensor, **kwargs: bool) -> tuple[float, float, torch.Tensor | None]:
         seen.append(y)
-        return critic_step(batch, y)
+        return critic_step(batch, y, **kwargs)
 
     return record
 
@@ -422,19 +422,23 @@ def test_bfloat16_update_is_finite_and_close_to_float32() -> None:
 
 
 @pytest.mark.parametrize(
-    ("variant", "entropy_bonus", "actor_gradient", "bootstrap"),
-    [("ra_maddpg", 0.0, "gumbel", "policy"), ("maddpg", 0.0, "gumbel", "policy"),
-     ("ra_maddpg", 0.5, "gumbel", "policy"), ("ra_maddpg", 0.0, "expected", "policy"),
-     ("r_maddpg", 0.0, "expected", "policy"), ("ra_maddpg", 0.0, "gumbel", "greedy"),
-     ("r_maddpg", 0.0, "gumbel", "double"), ("ra_maddpg", 0.0, "greedy", "greedy"),
-     ("r_maddpg", 0.0, "greedy", "policy")],
+    ("variant", "entropy_bonus", "actor_gradient", "bootstrap", "actor_values"),
+    [("ra_maddpg", 0.0, "gumbel", "policy", "after"), ("maddpg", 0.0, "gumbel", "policy", "after"),
+     ("ra_maddpg", 0.5, "gumbel", "policy", "after"), ("ra_maddpg", 0.0, "expected", "policy", "after"),
+     ("r_maddpg", 0.0, "expected", "policy", "after"), ("ra_maddpg", 0.0, "gumbel", "greedy", "after"),
+     ("r_maddpg", 0.0, "gumbel", "double", "after"), ("ra_maddpg", 0.0, "greedy", "greedy", "after"),
+     ("r_maddpg", 0.0, "greedy", "policy", "after"), ("ra_maddpg", 0.0, "greedy", "greedy", "before"),
+     ("ra_maddpg", 0.0, "expected", "policy", "before"), ("r_maddpg", 0.0, "greedy", "policy", "before")],
 )  # fmt: skip
 def test_per_agent_loop_reference_is_the_same_update(
-    variant: str, entropy_bonus: float, actor_gradient: str, bootstrap: str, monkeypatch: pytest.MonkeyPatch
-) -> None:
+    variant: str, entropy_bonus: float, actor_gradient: str, bootstrap: str, actor_values: str,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:  # fmt: skip
     """The benchmark's reference (1-owner networks updated one agent after another, as public MADDPG code does)
     computes the same update as the stacked learner: with deterministic actions (softmax instead of a Gumbel
-    sample) and tau = 0 (its in-turn target updates then change nothing), every agent ends with the same weights."""
+    sample) and tau = 0 (its in-turn target updates then change nothing), every agent ends with the same weights.
+    ``actor_values`` before: the actor's values come from the critic before its step (the stacked critic's one
+    forward pass serves both)."""
     from edpc_ray.bench import learner as bench_learner
 
     def softmax(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
@@ -443,7 +447,7 @@ def test_per_agent_loop_reference_is_the_same_update(
     monkeypatch.setattr("edpc_ray.learner.gumbel_softmax", softmax)
     monkeypatch.setattr(bench_learner, "gumbel_softmax", softmax)
     stacked = _learner(variant=variant, tau=0.0, entropy_bonus=entropy_bonus, actor_gradient=actor_gradient,
-                       bootstrap=bootstrap)  # fmt: skip
+                       bootstrap=bootstrap, actor_values=f"{actor_values}_critic_step")  # fmt: skip
     loop = bench_learner.PerAgentLoop(stacked)
     batch = _batch()
     stacked.update(batch)
@@ -475,6 +479,59 @@ def test_own_action_values_are_q_at_each_one_hot_own_action(variant: str, critic
             one_hot = F.one_hot(torch.full((n_agents, 11), a), 5).float()
             q = learner.critic(batch.obs, batch.actions, learner.owner_agents, own_actions=one_hot)
             torch.testing.assert_close(q_all[..., a], q, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("variant", ["ra_maddpg", "r_maddpg"])
+@pytest.mark.parametrize("n_agents", [1, 3])
+def test_values_and_own_action_values_are_forward_and_own_action_values(variant: str, n_agents: int) -> None:
+    """The critic step's one pass (``values_and_own_action_values``) returns bitwise what ``forward`` and
+    ``own_action_values`` return apart, and Q's gradient is forward's; the action values carry no graph."""
+    config = LearnerConfig(variant=variant, hidden=16, dtype="float32")
+    learner = AgentSetLearner(config, n_agents, n_agents, torch.Generator().manual_seed(0), torch.device("cpu"),
+                              init_generator=torch.Generator().manual_seed(1))  # fmt: skip
+    batch = learner.observed(synthetic_batch(n_agents, n_agents, 11))
+    critic, owners = learner.critic, learner.owner_agents
+    q, q_all = critic.values_and_own_action_values(batch.obs, batch.actions, owners)
+    assert not q_all.requires_grad and q_all.shape == (n_agents, 11, 5)
+    q.square().sum().backward()
+    shared_grads = [p.grad.clone() if p.grad is not None else None for p in critic.parameters()]
+    critic.zero_grad(set_to_none=True)
+    q_apart = critic(batch.obs, batch.actions, owners)
+    q_apart.square().sum().backward()
+    with torch.no_grad():
+        q_all_apart = critic.own_action_values(batch.obs, batch.actions, owners)
+    assert torch.equal(q, q_apart) and torch.equal(q_all, q_all_apart)
+    grads = [p.grad for p in critic.parameters()]
+    assert [g is None for g in grads] == [g is None for g in shared_grads]  # (at N = 1 no other-agent attention)
+    assert all(a is None or torch.equal(a, b) for a, b in zip(shared_grads, grads, strict=True))
+
+
+@pytest.mark.parametrize("actor_values", ["before_critic_step", "after_critic_step"])
+def test_the_greedy_actor_takes_its_values_from_the_critic_actor_values_names(actor_values: str) -> None:
+    """``actor_values``: the greedy actor's a* comes from the critic as the critic loss saw it (before its step)
+    or after its step. With a critic step large enough to move a*, the update's actor loss is the cross-entropy
+    to the a* of the critic it names, and not to the other's."""
+    learner = _learner(variant="ra_maddpg", actor_gradient="greedy", bootstrap="greedy", logit_penalty=0.0,
+                       lr_critic=0.5, actor_values=actor_values)  # fmt: skip
+    batch = _batch()
+    obs = learner.observed(batch)
+
+    def cross_entropy_to_best() -> float:
+        with torch.no_grad():
+            best = learner.critic.own_action_values(obs.obs, obs.actions, learner.owner_agents).argmax(-1)
+            logits = learner.policy(obs.obs, learner.owner_agents)
+            return F.cross_entropy(logits.flatten(0, 1), best.flatten()).item()
+
+    before = cross_entropy_to_best()
+    policy = copy.deepcopy(learner.policy)
+    stats = learner.update(batch)
+    learner.policy, stepped = policy, learner.policy  # the policy as the actor step saw it
+    after = cross_entropy_to_best()
+    learner.policy = stepped
+    assert before != pytest.approx(after, rel=1e-3)  # the critic step moved a*: the two can be told apart
+    expected, other = (before, after) if actor_values == "before_critic_step" else (after, before)
+    assert stats.actor_loss == pytest.approx(expected, rel=1e-5)
+    assert stats.actor_loss != pytest.approx(other, rel=1e-3)
 
 
 def test_expected_actor_gradient_moves_each_policy_towards_its_best_action() -> None:

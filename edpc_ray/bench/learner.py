@@ -138,14 +138,19 @@ class PerAgentLoop:
                         batch.next_obs, next_actions, me)  # fmt: skip
                     next_q = values.gather(-1, pick.argmax(-1, keepdim=True)).squeeze(-1)
                 y = reward + cfg.gamma * next_q
-            q = nets["critic"](batch.obs, batch.actions, me)
-            self._step(i, "critic", (q - y).square().mean())
             critic = nets["critic"]
+            q_all = None
+            if cfg.actor_gradient != "gumbel" and cfg.actor_values == "before_critic_step":
+                with torch.no_grad():  # the actor's values from the critic the critic loss sees
+                    q_all = critic.own_action_values(batch.obs, batch.actions, me)
+            q = critic(batch.obs, batch.actions, me)
+            self._step(i, "critic", (q - y).square().mean())
             critic.requires_grad_(False)
             logits = nets["policy"](batch.obs, me)
             if cfg.actor_gradient != "gumbel":
-                with torch.no_grad():
-                    q_all = critic.own_action_values(batch.obs, batch.actions, me)
+                if q_all is None:
+                    with torch.no_grad():
+                        q_all = critic.own_action_values(batch.obs, batch.actions, me)
                 if cfg.actor_gradient == "expected":
                     q_pi = (torch.softmax(logits, -1) * q_all).sum(-1)
                 else:
