@@ -58,7 +58,6 @@ BEFORE_FIELD = {
     "learner.entity_embed_critic": True,  # every network embedded entities; False since 2026-12-19
     "learner.exploration_epsilon": 0.0,  # Gumbel exploration alone; 0.1 since 2026-12-22
     "learner.idle_repair_every": 0,  # no copies within a set; 1000 since 2026-12-22
-    "learner.actor_values": "after_critic_step",  # one more critic pass; "before_critic_step" since 2026-12-25
 }
 
 

@@ -45,6 +45,3 @@ learner:
   idle_repair_every: 0
   # the replay of every record (the default until 2026-12-24; no stage of this schedule fills it, so 2.5M runs the same)
   replay_capacity: 1000000
-  # the field exists since 2026-12-25 (the actor step after the critic step, as every record ran); with the
-  # gumbel actor above it changes nothing, but a record made before it is compared against this value
-  actor_values: after_critic_step

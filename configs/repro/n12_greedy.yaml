@@ -21,5 +21,3 @@ learner:
   # as n6_greedy.yaml (its records' replay); no stage of this schedule fills it (at most 320,000 transitions), and it
   # asks the start-up memory check for 0.72 GiB per N = 12 individual instead of the default's 1.8
   replay_capacity: 1000000
-  # the greedy actor's values from the critic after its step, as every record ran (the default until 2026-12-25)
-  actor_values: after_critic_step

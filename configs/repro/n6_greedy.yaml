@@ -20,5 +20,3 @@ curriculum:
 learner:
   # the replay of every record (the default until 2026-12-24; no stage of this schedule fills it, so 2.5M runs the same)
   replay_capacity: 1000000
-  # the greedy actor's values from the critic after its step, as every record ran (the default until 2026-12-25)
-  actor_values: after_critic_step

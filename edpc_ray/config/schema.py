@@ -50,7 +50,7 @@ Dtype = Literal["auto", "float32", "bfloat16"]
 NatureReward = Literal["online", "target"]
 ActorGradient = Literal["gumbel", "expected", "greedy"]
 Bootstrap = Literal["policy", "greedy", "double"]
-ActorValues = Literal["before_critic_step", "after_critic_step"]
+ActorValues = Literal["after_critic_step", "before_critic_step"]
 ParentSelection = Literal["proportionate", "top_n"]
 SelectionForm = Literal["monotone", "paper"]
 Pairing = Literal["with_replacement", "distinct"]
@@ -146,12 +146,13 @@ class LearnerConfig(_Section):
         "(greedy policy improvement; its gradient does not vanish when the softmax saturates)",
     )
     actor_values: ActorValues = Field(
-        "before_critic_step",
-        description="which critic the greedy / expected actor compares the 5 own actions with: "
-        "before_critic_step: the critic as it was for this update's critic loss, whose forward pass then encodes "
-        "every agent's token once for both (since 2026-12-25; one full critic encoding fewer per update, ~8 % of "
-        "an N = 12 update) | after_critic_step: the critic after its step, one more forward pass (the order "
-        "before). actor_gradient=gumbel differentiates through the critic after its step either way",
+        "after_critic_step",
+        description="which critic the greedy / expected actor compares the 5 own actions with: after_critic_step: "
+        "the critic after this update's critic step (one more forward pass) | before_critic_step: the critic as the "
+        "critic loss saw it, from that loss's own forward pass, which then encodes every agent's token once for "
+        "both (1.04-1.17x the update rate at N = 12; measured to learn worse at N = 3, sigma = 3: final -0.03 +- "
+        "0.02 over four seeds, one below target: README, Learning). actor_gradient=gumbel differentiates "
+        "through the critic after its step either way",
     )
     bootstrap: Bootstrap = Field(
         "greedy",
@@ -231,12 +232,11 @@ class LearnerConfig(_Section):
 
 # The LearnerConfig fields that restore MADDPG's own update and exploration (the defaults before 2026-12-19 and
 # 2026-12-22): a policy-gradient actor through a Gumbel sample, the critic's target under the target policy, no
-# entity relations or embedding, Gumbel noise alone, no agent copied within a set (and, for a greedy or expected
-# actor set over it, the actor's values from the critic after its step, the order before 2026-12-25).
+# entity relations or embedding, Gumbel noise alone, no agent copied within a set.
 # ``LearnerConfig(**{**MADDPG_UPDATE, ...})``.
 MADDPG_UPDATE: dict[str, Any] = {
     "actor_gradient": "gumbel", "bootstrap": "policy", "gamma": 0.95, "food_relations": False, "entity_embed": 0,
-    "exploration_epsilon": 0.0, "idle_repair_every": 0, "actor_values": "after_critic_step",
+    "exploration_epsilon": 0.0, "idle_repair_every": 0,
 }  # fmt: skip
 
 
