@@ -151,7 +151,7 @@ class LearnerConfig(_Section):
         "the critic after this update's critic step (one more forward pass) | before_critic_step: the critic as the "
         "critic loss saw it, from that loss's own forward pass, which then encodes every agent's token once for "
         "both (1.04-1.17x the update rate at N = 12; measured to learn worse at N = 3, sigma = 3: final -0.03 +- "
-        "0.02 over four seeds, one below target: README, Learning). actor_gradient=gumbel differentiates "
+        "0.02 over four seeds, one below target: README, The learner). actor_gradient=gumbel differentiates "
         "through the critic after its step either way",
     )
     bootstrap: Bootstrap = Field(
