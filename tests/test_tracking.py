@@ -229,12 +229,9 @@ def test_stage_logger_tags_the_dtype_the_learners_ran_in(tmp_path):
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     client = MlflowClient(uri)
     experiment = client.create_experiment("dtypes")
-
-    def report(dtype):
-        return _train_report(dtype=dtype)
-
     same, mixed = (client.create_run(experiment).info.run_id for _ in range(2))
-    StageLogger(uri, same, [3]).train(0, 3, [report("bfloat16"), report("bfloat16")])
-    StageLogger(uri, mixed, [3]).train(0, 3, [report("float32"), report("bfloat16")])
+    bf16, fp32 = _train_report(dtype="bfloat16"), _train_report(dtype="float32")
+    StageLogger(uri, same, [3]).train(0, 3, [bf16, bf16])
+    StageLogger(uri, mixed, [3]).train(0, 3, [fp32, bf16])
     assert client.get_run(same).data.tags["learner_dtype"] == "bfloat16"
     assert client.get_run(mixed).data.tags["learner_dtype"] == "ind0=float32 ind1=bfloat16"
